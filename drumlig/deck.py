@@ -1,0 +1,61 @@
+"""LIGGGHTS decks from Jinja templates.
+
+The only module that imports jinja2. Templates are found first in a user folder (if given),
+then in the package's ``templates/``; the package ones are also reachable as
+``drumlig/<name>`` so that a user template can extend the one it replaces.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import jinja2
+
+from .errors import TemplateError
+
+#: Where the package's own templates live: the top-level ``templates/`` of a source checkout,
+#: or the copy installed inside the package.
+PACKAGE_TEMPLATES = next(
+    (p for p in (Path(__file__).resolve().parent / "templates", Path(__file__).resolve().parent.parent / "templates")
+     if p.is_dir()),
+    Path(__file__).resolve().parent / "templates",
+)
+
+
+def number(value: float) -> str:
+    """A float as LIGGGHTS reads it: 10 significant digits, no trailing noise."""
+    return f"{float(value):.10g}"
+
+
+def environment(user_templates: str | Path | None = None) -> jinja2.Environment:
+    """The Jinja environment: StrictUndefined, trimmed blocks, user folder before package."""
+    package = jinja2.FileSystemLoader(str(PACKAGE_TEMPLATES))
+    loaders: list[jinja2.BaseLoader] = []
+    if user_templates is not None:
+        if not Path(user_templates).is_dir():
+            raise TemplateError(f"template folder {str(user_templates)!r} does not exist")
+        loaders.append(jinja2.FileSystemLoader(str(user_templates)))
+    loaders += [package, jinja2.PrefixLoader({"drumlig": package})]
+    env = jinja2.Environment(
+        loader=jinja2.ChoiceLoader(loaders),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    env.filters["g"] = number
+    return env
+
+
+def render(template: str, context: Mapping[str, Any], user_templates: str | Path | None = None) -> str:
+    """Render one template with ``context``; a missing value is a :class:`TemplateError`."""
+    try:
+        return environment(user_templates).get_template(template).render(**context)
+    except jinja2.TemplateNotFound as exc:
+        raise TemplateError(f"template {exc.name!r} not found (looked in {user_templates or ''} {PACKAGE_TEMPLATES})") from None
+    except jinja2.UndefinedError as exc:
+        raise TemplateError(f"template {template!r}: {exc.message}") from None
+    except jinja2.TemplateSyntaxError as exc:
+        raise TemplateError(f"template {exc.name or template!r} line {exc.lineno}: {exc.message}") from None

@@ -1,0 +1,636 @@
+"""The scene: every number a deck or an analysis uses, validated, derived and recorded.
+
+A :class:`Scene` holds the *inputs* (frozen dataclasses, paper defaults); :meth:`Scene.derive`
+computes everything that follows from them (speeds, fill, contact parameters, time step,
+step plan) into a :class:`Derived` record. Both go into ``scene.toml`` in the run folder,
+with a stable id computed from the inputs alone, so two renders of the same inputs share
+an id whatever the drumlig version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import __version__
+from .contact import GLASS, MIXING_RULES, PLEXIGLASS, Material, PairContact, pair_contact
+from .contact import collision_time_for_mass, sphere_mass
+from .errors import ConfigError, RunFolderError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+G = 9.81  # m/s^2, the value the paper's Froude numbers use
+
+#: Rd / Rp of each named configuration (SCIENCE.md; C0 is this project's name).
+CONFIGS: dict[str, float] = {"C0": 10 / 3, "C1": 5.0, "C2": 10.0, "C3": 15.0}
+ENDS = ("plates", "periodic")
+
+#: Largest time-step fraction of the smallest contact time render accepts without --force.
+#: LIGGGHTS-NOTES: t_c/3 was stable on a slab, t_c/2 blew up; 0.2 leaves a margin of 1.7.
+DT_FRACTION_LIMIT = 0.2
+
+
+def froude_from_omega(omega: float, drum_radius: float) -> float:
+    """Fr = Rd omega^2 / g."""
+    return drum_radius * omega**2 / G
+
+
+def omega_from_froude(froude: float, drum_radius: float) -> float:
+    """omega = sqrt(Fr g / Rd), rad/s."""
+    return math.sqrt(froude * G / drum_radius)
+
+
+# ---------------------------------------------------------------------------------------
+# Inputs
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Drum and pipe. Lengths in m.
+
+    ``ratio`` is Rd/Rp; ``config`` names it (C0..C3) or is ``"custom"``.
+    ``ends="plates"`` closes the drum with two end plates turning with it;
+    ``"periodic"`` makes the axis periodic (a slab: no plates).
+    """
+
+    drum_radius: float = 0.2
+    drum_length: float = 0.16
+    config: str = "C2"
+    ratio: float = 10.0
+    ends: str = "plates"
+
+    @classmethod
+    def from_config(cls, config: str, **kwargs: Any) -> "Geometry":
+        if config not in CONFIGS:
+            raise ConfigError(f"--cfg {config!r} is unknown; allowed: {', '.join(CONFIGS)}")
+        return cls(config=config, ratio=CONFIGS[config], **kwargs)
+
+    @property
+    def pipe_radius(self) -> float:
+        return self.drum_radius / self.ratio
+
+
+@dataclass(frozen=True)
+class Particles:
+    """Beads: mean radius (m), relative half-width of the uniform spread, size classes."""
+
+    radius: float = 0.004
+    spread: float = 0.10
+    size_classes: int = 5
+    material: Material = GLASS
+
+    def class_radii(self) -> np.ndarray:
+        """Radii of equally likely size classes approximating the uniform spread, shape (n,).
+
+        Midpoints of n equal slices of [r(1-s), r(1+s)], so the mean radius is exact.
+        """
+        n = self.size_classes
+        k = np.arange(n)
+        return self.radius * (1 - self.spread + self.spread * (2 * k + 1) / n)
+
+    @property
+    def radius_max(self) -> float:
+        return float(self.class_radii().max())
+
+    @property
+    def radius_min(self) -> float:
+        return float(self.class_radii().min())
+
+    @property
+    def mean_volume(self) -> float:
+        """Mean sphere volume over the classes, m^3."""
+        return float(np.mean(4 / 3 * np.pi * self.class_radii() ** 3))
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Drum speed, stored as its Froude number (rpm and omega are derived)."""
+
+    froude: float = 0.134
+
+    @classmethod
+    def from_rpm(cls, rpm: float, drum_radius: float) -> "Motion":
+        if not rpm > 0:
+            raise ConfigError(f"--rpm {rpm!r} must be > 0")
+        return cls(froude=froude_from_omega(rpm * 2 * math.pi / 60, drum_radius))
+
+
+@dataclass(frozen=True)
+class Fill:
+    """Fill height h0 = beta Rp above the drum centre, and how the deck reaches it.
+
+    The deck pours in stages: each fills the empty drum above the highest particle (plus a
+    gap of one diameter) to ``insert_fraction`` by volume and lets it fall, until the bed's
+    top stands ``overfill`` diameters above h0 (or ``max_pours`` stages were poured). It then
+    settles, deletes every particle whose centre lies above h0, and settles again, so the
+    surface lands on h0 whatever the packing turned out to be (LIGGGHTS-NOTES: a poured
+    bed's packing is not predictable to better than a diameter). ``packing_guess`` only
+    estimates the particle count for the record.
+    """
+
+    beta: float = 0.5
+    packing_guess: float = 0.60
+    overfill: float = 2.0
+    insert_fraction: float = 0.25
+    max_pours: int = 40
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """Every numerical choice, named, with its default.
+
+    Parameters
+    ----------
+    dt_fraction : float
+        Time step as a fraction of the smallest contact time in the scene.
+    stiffness_scale : float
+        Factor on both Young's moduli (softer: longer step, more overlap).
+    mixing_rule : {"mean", "min_angle"}
+        Friction mixing: the paper's average, or Yade's smaller friction angle.
+    rolling_friction : float
+        Coefficient of the constant-torque rolling resistance (0: none, as the paper).
+    mesh_size : float
+        Target facet size of the wall meshes, m.
+    min_segments : int
+        Fewest facets around any circle.
+    skin_fraction : float
+        Neighbour skin as a fraction of the mean radius (0.5 was fastest here).
+    settle_time : float
+        Simulated time after the final trim, before rotation, s.
+    revolutions : float
+        Drum revolutions to simulate.
+    transient_revolutions : float
+        Revolutions the analysis skips by default (flow establishing itself).
+    seed : int
+        Root of the engine's random seeds (each made a prime > 10000).
+    """
+
+    dt_fraction: float = 0.1
+    stiffness_scale: float = 1.0
+    mixing_rule: str = "mean"
+    rolling_friction: float = 0.0
+    mesh_size: float = 0.02
+    min_segments: int = 48
+    skin_fraction: float = 0.5
+    settle_time: float = 0.3
+    revolutions: float = 4.0
+    transient_revolutions: float = 1.0
+    seed: int = 10007
+
+
+@dataclass(frozen=True)
+class Output:
+    """Dump plan: frames per revolution of the ring region and of the whole bed."""
+
+    ring_dumps_per_revolution: int = 36
+    full_dumps_per_revolution: int = 4
+    restarts_per_revolution: int = 2
+    thermo_per_revolution: int = 50
+    mesh_dumps: bool = False
+    dump_columns: tuple[str, ...] = ("id", "type", "x", "y", "z", "vx", "vy", "vz", "radius")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """All inputs of one run."""
+
+    geometry: Geometry = field(default_factory=Geometry)
+    particles: Particles = field(default_factory=Particles)
+    wall: Material = PLEXIGLASS
+    motion: Motion = field(default_factory=Motion)
+    fill: Fill = field(default_factory=Fill)
+    numerics: Numerics = field(default_factory=Numerics)
+    output: Output = field(default_factory=Output)
+
+    # -- identity ------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Inputs as nested plain types (TOML/JSON ready)."""
+        return _plain(dataclasses.asdict(self))
+
+    @property
+    def id(self) -> str:
+        """Stable 12-hex id of the inputs (sha256 of their canonical JSON)."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    @property
+    def name(self) -> str:
+        """Default run-folder name, e.g. ``C2_fr0.134_b0.50``."""
+        cfg = self.geometry.config if self.geometry.config != "custom" else f"R{self.geometry.ratio:.3g}"
+        return f"{cfg}_fr{self.motion.froude:.3f}_b{self.fill.beta:.2f}"
+
+    def replace(self, **sections: Any) -> "Scene":
+        """A copy with whole sections replaced."""
+        return replace(self, **sections)
+
+    # -- checks and derived numbers ---------------------------------------------------------
+    def validate(self, force: bool = False) -> None:
+        """Raise :class:`ConfigError` naming the first bad value and the allowed range."""
+        _validate(self, force)
+
+    def derive(self) -> "Derived":
+        """All derived numbers (validates first)."""
+        self.validate(force=True)
+        return _derive(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Scene":
+        """Build from nested mappings (a scene TOML); unknown keys are errors."""
+        return _scene_from_dict(data)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "Scene":
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"scene file {str(path)!r} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"scene file {str(path)!r} is not valid TOML: {exc}") from None
+        return cls.from_dict(data.get("inputs", data))
+
+
+# ---------------------------------------------------------------------------------------
+# Validation
+# ---------------------------------------------------------------------------------------
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def _validate(s: Scene, force: bool) -> None:
+    g, p, f, n, o = s.geometry, s.particles, s.fill, s.numerics, s.output
+    _check(g.drum_radius > 0, f"drum_radius={g.drum_radius!r} m must be > 0")
+    _check(g.drum_length > 0, f"drum_length={g.drum_length!r} m must be > 0")
+    _check(g.ends in ENDS, f"ends={g.ends!r} is unknown; allowed: {', '.join(ENDS)}")
+    _check(p.radius > 0, f"particle radius={p.radius!r} m must be > 0")
+    _check(0 <= p.spread < 1, f"radius spread={p.spread!r} must be in [0, 1)")
+    _check(p.size_classes >= 1, f"size_classes={p.size_classes!r} must be >= 1")
+    _check(g.ratio > 1, f"Rd/Rp={g.ratio!r} must be > 1 (the pipe must be smaller than the drum)")
+    gap = g.drum_radius - g.pipe_radius
+    _check(
+        gap >= 4 * p.radius_max,
+        f"pipe radius {g.pipe_radius:.4g} m does not fit: the gap to the drum ({gap:.4g} m) "
+        f"must hold at least two particle diameters ({4 * p.radius_max:.4g} m)",
+    )
+    _check(
+        g.drum_length >= 2 * 2 * p.radius_max,
+        f"drum_length={g.drum_length!r} m must hold at least two particle diameters",
+    )
+    fr = s.motion.froude
+    _check(fr > 0, f"Froude number {fr!r} must be > 0")
+    _check(fr < 1, f"Froude number {fr:.4g} >= 1: the bed would centrifuge; allowed 0 < Fr < 1")
+    h0 = f.beta * g.pipe_radius
+    limit = g.drum_radius - 2 * p.radius_max
+    _check(
+        abs(h0) < limit,
+        f"beta={f.beta!r} puts the bed surface at h0={h0:.4g} m, outside the drum; "
+        f"allowed |beta| < {limit / g.pipe_radius:.3g} for Rd/Rp={g.ratio:.4g}",
+    )
+    _check(0.3 <= f.packing_guess <= 0.74, f"packing_guess={f.packing_guess!r} must be in [0.3, 0.74]")
+    _check(0.05 <= f.insert_fraction <= 0.35, f"insert_fraction={f.insert_fraction!r} must be in [0.05, 0.35]")
+    _check(f.overfill >= 0, f"overfill={f.overfill!r} diameters must be >= 0")
+    _check(f.max_pours >= 1, f"max_pours={f.max_pours!r} must be >= 1")
+    _check(n.dt_fraction > 0, f"dt_fraction={n.dt_fraction!r} must be > 0")
+    _check(
+        force or n.dt_fraction <= DT_FRACTION_LIMIT,
+        f"dt_fraction={n.dt_fraction!r} is above the stable limit {DT_FRACTION_LIMIT} of the "
+        f"smallest contact time; use a smaller one, or --force to try it anyway",
+    )
+    _check(n.stiffness_scale > 0, f"stiffness_scale={n.stiffness_scale!r} must be > 0")
+    _check(n.mixing_rule in MIXING_RULES, f"mixing_rule={n.mixing_rule!r} is unknown; allowed: {', '.join(MIXING_RULES)}")
+    _check(n.rolling_friction >= 0, f"rolling_friction={n.rolling_friction!r} must be >= 0")
+    _check(n.mesh_size > 0, f"mesh_size={n.mesh_size!r} m must be > 0")
+    _check(n.min_segments >= 8, f"min_segments={n.min_segments!r} must be >= 8")
+    _check(0 < n.skin_fraction <= 2, f"skin_fraction={n.skin_fraction!r} must be in (0, 2]")
+    _check(n.settle_time > 0, f"settle_time={n.settle_time!r} s must be > 0")
+    _check(n.revolutions > 0, f"revolutions={n.revolutions!r} must be > 0")
+    _check(
+        0 <= n.transient_revolutions < n.revolutions,
+        f"transient_revolutions={n.transient_revolutions!r} must be in [0, revolutions={n.revolutions!r})",
+    )
+    _check(n.seed > 0, f"seed={n.seed!r} must be a positive integer")
+    for name in ("ring_dumps_per_revolution", "full_dumps_per_revolution", "restarts_per_revolution", "thermo_per_revolution"):
+        _check(getattr(o, name) >= 1, f"{name}={getattr(o, name)!r} must be >= 1")
+    needed = {"x", "y", "z", "vx", "vy", "vz", "radius"}
+    _check(needed <= set(o.dump_columns), f"dump_columns={list(o.dump_columns)!r} must include {sorted(needed)}")
+
+
+# ---------------------------------------------------------------------------------------
+# Derived numbers
+# ---------------------------------------------------------------------------------------
+
+
+def disk_area_below(radius: float, height: float) -> float:
+    """Area of a disk of ``radius`` centred at the origin below the line y = ``height``, m^2."""
+    c = min(max(height / radius, -1.0), 1.0)
+    h = c * radius
+    return radius**2 * math.acos(-c) + h * math.sqrt(max(radius**2 - h**2, 0.0))
+
+
+def bed_area(drum_radius: float, pipe_radius: float, height: float) -> float:
+    """Cross-section of the annulus between pipe and drum below y = ``height``, m^2."""
+    return disk_area_below(drum_radius, height) - disk_area_below(pipe_radius, height)
+
+
+def bed_mean_rho_squared(drum_radius: float, pipe_radius: float, height: float, n: int = 801) -> float:
+    """Area mean of rho^2 over the bed's cross-section, m^2 (for the rigid-rotation energy)."""
+    u = np.linspace(-drum_radius, drum_radius, n)
+    x, y = np.meshgrid(u, u)
+    rho2 = x**2 + y**2
+    inside = (rho2 <= drum_radius**2) & (rho2 >= pipe_radius**2) & (y <= height)
+    return float(rho2[inside].mean()) if inside.any() else 0.0
+
+
+def next_prime(n: int) -> int:
+    """Smallest prime >= n (LIGGGHTS wants prime seeds > 10000)."""
+    n = max(n, 10007)
+    while any(n % k == 0 for k in range(2, int(math.isqrt(n)) + 1)):
+        n += 1
+    return n
+
+
+@dataclass(frozen=True)
+class Derived:
+    """Every number that follows from the inputs. Units SI."""
+
+    omega: float
+    rpm: float
+    froude: float
+    period: float
+    pipe_radius: float
+    h0: float
+    radius_mean: float
+    diameter_mean: float
+    class_radii: tuple[float, ...]
+    class_masses: tuple[float, ...]
+    skin: float
+    bed_volume: float
+    n_particles: int
+    particle_particle: PairContact
+    particle_wall: PairContact
+    tc_min: float
+    tc_min_pair: str
+    kn_radius_spread: float
+    dt: float
+    pour_first_bottom: float
+    pour_gap: float
+    pour_top_target: float
+    pour_volume_fraction: float
+    pour_stage_steps: int
+    pour_max_stages: int
+    trim_height: float
+    settle_steps: int
+    rotation_start_step: int
+    steps_per_revolution: int
+    rotation_steps: int
+    steps_total: int
+    ring_dump_every: int
+    full_dump_every: int
+    restart_every: int
+    thermo_every: int
+    ring_inner: float
+    ring_outer: float
+    ring_dump_inner: float
+    ring_dump_outer: float
+    box: tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+    z_range: tuple[float, float]
+    rigid_rotation_ke: float
+    seeds: dict[str, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(dataclasses.asdict(self))
+
+
+def _steps(time: float, dt: float) -> int:
+    return max(1, int(math.ceil(time / dt)))
+
+
+def _contacts(s: Scene) -> tuple[PairContact, PairContact]:
+    scale = s.numerics.stiffness_scale
+    glass = replace(s.particles.material, youngs_modulus=s.particles.material.youngs_modulus * scale)
+    wall = replace(s.wall, youngs_modulus=s.wall.youngs_modulus * scale)
+    r = s.particles.radius
+    m = sphere_mass(r, glass.density)
+    rule = s.numerics.mixing_rule
+    return pair_contact(glass, glass, r, m, m, rule), pair_contact(glass, wall, r, m, None, rule)
+
+
+def _smallest_contact_time(s: Scene, pp: PairContact, pw: PairContact) -> tuple[float, str]:
+    """The shortest collision in the scene: the lightest size class against its like and a wall.
+
+    The springs are fixed per type pair (mean radius), so t_c ~ sqrt(m*) and the smallest
+    beads collide fastest.
+    """
+    m_min = sphere_mass(s.particles.radius_min, s.particles.material.density)
+    t_pp = collision_time_for_mass(pp, m_min / 2)
+    t_pw = collision_time_for_mass(pw, m_min)
+    return (t_pp, "particle-particle") if t_pp <= t_pw else (t_pw, "particle-wall")
+
+
+def _derive(s: Scene) -> Derived:
+    g, p, f, n, o = s.geometry, s.particles, s.fill, s.numerics, s.output
+    rd, rp = g.drum_radius, g.pipe_radius
+    omega = omega_from_froude(s.motion.froude, rd)
+    period = 2 * math.pi / omega
+    h0 = f.beta * rp
+    pp, pw = _contacts(s)
+    tc_min, tc_pair = _smallest_contact_time(s, pp, pw)
+    dt = n.dt_fraction * tc_min
+    radii = p.class_radii()
+    masses = tuple(float(sphere_mass(r, p.material.density)) for r in radii)
+
+    bed_volume = bed_area(rd, rp, h0) * g.drum_length
+    n_particles = int(round(f.packing_guess * bed_volume / p.mean_volume))
+    pour_top = min(h0 + f.overfill * 2 * p.radius, rd - 2 * p.radius_max)
+
+    root = next_prime(n.seed)
+    seeds = [root]
+    while len(seeds) < 8:
+        seeds.append(next_prime(seeds[-1] + 1))
+    settle_steps = _steps(n.settle_time, dt)
+    # A pour falls at most the drum's diameter; a quarter second more lets it come to rest.
+    pour_stage_steps = _steps(math.sqrt(2 * 2 * rd / G) + 0.25, dt)
+    steps_per_rev = _steps(period, dt)
+    rotation_steps = int(math.ceil(n.revolutions * steps_per_rev))
+
+    r_ring_out = rp + 2 * p.radius
+    margin = 0.05 * rd + 4 * p.radius_max
+    zlo, zhi = (0.0, g.drum_length)
+    box_z = (zlo - margin, zhi + margin) if g.ends == "plates" else (zlo, zhi)
+    mass = n_particles * float(np.mean(masses))
+    rigid_ke = 0.5 * mass * omega**2 * bed_mean_rho_squared(rd, rp, h0)
+    return Derived(
+        omega=omega,
+        rpm=omega * 60 / (2 * math.pi),
+        froude=s.motion.froude,
+        period=period,
+        pipe_radius=rp,
+        h0=h0,
+        radius_mean=p.radius,
+        diameter_mean=2 * p.radius,
+        class_radii=tuple(float(r) for r in radii),
+        class_masses=masses,
+        skin=n.skin_fraction * p.radius,
+        bed_volume=bed_volume,
+        n_particles=n_particles,
+        pour_first_bottom=-rd,
+        pour_gap=2 * p.radius_max,
+        pour_top_target=pour_top,
+        pour_volume_fraction=f.insert_fraction,
+        pour_stage_steps=pour_stage_steps,
+        pour_max_stages=f.max_pours,
+        particle_particle=pp,
+        particle_wall=pw,
+        tc_min=tc_min,
+        tc_min_pair=tc_pair,
+        kn_radius_spread=p.spread,
+        dt=dt,
+        trim_height=h0,
+        settle_steps=settle_steps,
+        rotation_start_step=0,
+        steps_per_revolution=steps_per_rev,
+        rotation_steps=rotation_steps,
+        steps_total=rotation_steps,
+        ring_dump_every=max(1, steps_per_rev // o.ring_dumps_per_revolution),
+        full_dump_every=max(1, steps_per_rev // o.full_dumps_per_revolution),
+        restart_every=max(1, steps_per_rev // o.restarts_per_revolution),
+        thermo_every=max(1, steps_per_rev // o.thermo_per_revolution),
+        ring_inner=rp,
+        ring_outer=r_ring_out,
+        ring_dump_inner=max(rp - 2 * p.radius_max, 0.0),
+        ring_dump_outer=r_ring_out + 2 * p.radius_max,
+        box=((-rd - margin, rd + margin), (-rd - margin, rd + margin), box_z),
+        z_range=(zlo, zhi),
+        rigid_rotation_ke=rigid_ke,
+        seeds={"templates": seeds[0], "distribution": seeds[1], "pour": seeds[2]},
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# Dict / TOML round trip
+# ---------------------------------------------------------------------------------------
+
+
+def _plain(value: Any) -> Any:
+    """Tuples to lists, numpy scalars to Python, recursively (TOML/JSON-ready)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _field_default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"[{where}] must be a table, got {data!r}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}; allowed: {', '.join(known)}")
+    kwargs = {}
+    for key, value in data.items():
+        default = _field_default(known[key])
+        if dataclasses.is_dataclass(default):
+            kwargs[key] = _build(type(default), {**dataclasses.asdict(default), **value}, f"{where}.{key}")
+        elif isinstance(default, tuple):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = _coerce(value, default, f"{where}.{key}")
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # a required field missing
+        raise ConfigError(f"[{where}] {exc}") from None
+
+
+def _coerce(value: Any, default: Any, where: str) -> Any:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if (default is None or isinstance(default, float)) and number:
+        return float(value)
+    if isinstance(default, bool) and isinstance(value, bool):
+        return value
+    if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, int) and number:
+        return value
+    if isinstance(default, str) and isinstance(value, str):
+        return value
+    kind = "number" if default is None else type(default).__name__
+    raise ConfigError(f"{where}={value!r} must be a {kind}")
+
+
+def _scene_from_dict(data: Mapping[str, Any]) -> Scene:
+    sections = {"geometry": Geometry, "particles": Particles, "wall": Material, "motion": Motion,
+                "fill": Fill, "numerics": Numerics, "output": Output}
+    unknown = sorted(set(data) - set(sections) - {"rpm"})
+    if unknown:
+        raise ConfigError(f"scene has unknown section {unknown[0]!r}; allowed: {', '.join(sections)}")
+    kwargs: dict[str, Any] = {}
+    for key, cls in sections.items():
+        if key not in data:
+            continue
+        section = dict(data[key])
+        if key == "wall":
+            kwargs[key] = _build(Material, {**dataclasses.asdict(PLEXIGLASS), **section}, key)
+        elif key == "geometry" and "config" in section and "ratio" not in section:
+            cfg = section["config"]
+            if cfg not in CONFIGS:
+                raise ConfigError(f"geometry.config {cfg!r} is unknown; allowed: {', '.join(CONFIGS)}, or give ratio")
+            kwargs[key] = _build(cls, {**section, "ratio": CONFIGS[cfg]}, key)
+        elif key == "motion" and "rpm" in section:
+            rpm = section.pop("rpm")
+            if section:
+                raise ConfigError("[motion] give either froude or rpm, not both")
+            drum = kwargs.get("geometry", Geometry()).drum_radius
+            kwargs[key] = Motion.from_rpm(float(rpm), drum)
+        else:
+            kwargs[key] = _build(cls, section, key)
+    return Scene(**kwargs)
+
+
+def environment_versions() -> dict[str, str]:
+    """Versions recorded beside every render."""
+    return {"drumlig": __version__, "python": sys.version.split()[0], "numpy": np.__version__}
+
+
+def load_run(run_dir: str | Path) -> "RunRecord":
+    """Read a run folder's ``scene.toml``."""
+    from .workspace import RunRecord  # the run-folder layout lives there
+
+    return RunRecord.load(run_dir)
+
+
+def small_scene(**overrides: Any) -> Scene:
+    """A few-hundred-particle scene that runs in seconds: Rd 5 cm, three diameters long.
+
+    The demo and the engine tests use it; ``overrides`` replace whole sections.
+    """
+    base = Scene(
+        geometry=Geometry(drum_radius=0.05, drum_length=0.024, config="C0", ratio=CONFIGS["C0"]),
+        motion=Motion(froude=0.134),
+        fill=Fill(beta=0.5),
+        numerics=Numerics(mesh_size=0.008, settle_time=0.2, revolutions=1.0, transient_revolutions=0.0),
+    )
+    return base.replace(**overrides)

@@ -1,0 +1,240 @@
+"""Run folders: what one holds, how it is rendered atomically, and how it is read back.
+
+A run folder is described by its ``scene.toml`` (inputs, derived numbers, stable id, versions)
+like a signac state point; everything else in it (decks, meshes, dumps, restarts, logs,
+status) is named here, once.
+
+Layout::
+
+    <run>/scene.toml      inputs, derived numbers, id, versions, mesh faceting
+    <run>/deck.lmp        the fresh deck        <run>/resume.lmp  the continuation deck
+    <run>/meshes/*.stl    walls                 <run>/dumps/      ring_*, full_*, settled_*
+    <run>/restart/        restart files         <run>/status.json written by the runner
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from . import deck
+from .errors import RunFolderError
+from .mesh import WallMeshes, cached_stl, wall_meshes
+from .scene import G, Derived, Scene, environment_versions, tomllib
+
+SCENE_FILE = "scene.toml"
+DECK_FILE = "deck.lmp"
+RESUME_FILE = "resume.lmp"
+DUMP_DIR = "dumps"
+RESTART_DIR = "restart"
+MESH_DIR = "meshes"
+RESULT_MARKERS = ("status.json", "log.liggghts", "log.screen", "analysis")
+
+
+def default_mesh_cache() -> Path:
+    """``$DRUMLIG_MESH_CACHE``, else ``meshes/`` in the working directory."""
+    return Path(os.environ.get("DRUMLIG_MESH_CACHE", "meshes"))
+
+
+def scene_meshes(scene: Scene) -> WallMeshes:
+    """The wall meshes a scene needs (no end plates on a periodic axis)."""
+    g, n = scene.geometry, scene.numerics
+    plates = g.ends == "plates"
+    return wall_meshes(
+        g.drum_radius,
+        g.pipe_radius,
+        g.drum_length,
+        n.mesh_size,
+        n.min_segments,
+        end_plates=plates,
+        # With plates the pipe runs through them; a periodic pipe spans the box exactly.
+        pipe_overhang=2 * scene.particles.radius_max if plates else 0.0,
+    )
+
+
+def has_results(run_dir: Path) -> bool:
+    """Whether a run folder holds anything a run or an analysis produced."""
+    if any((run_dir / m).exists() for m in RESULT_MARKERS):
+        return True
+    return any((run_dir / DUMP_DIR).glob("*")) or any((run_dir / RESTART_DIR).glob("*"))
+
+
+def _deck_context(scene: Scene, d: Derived, meshes: WallMeshes, created: str) -> dict[str, Any]:
+    n = scene.numerics
+    damped_tangent = d.particle_particle.gammat > 0 or d.particle_wall.gammat > 0
+    plate_ids = [name for name in meshes.all() if name.startswith("plate")]
+    mesh_list = [{"id": name, "file": f"{MESH_DIR}/{name}.stl"} for name in meshes.all()]
+    margin = 1.2 * scene.particles.radius_max
+    z0, z1 = d.z_range
+    if scene.geometry.ends == "plates":
+        z0, z1 = z0 + margin, z1 - margin
+    faceting = meshes.faceting_report()
+    return {
+        "name": scene.name,
+        "id": scene.id,
+        "created": created,
+        "versions": environment_versions(),
+        "s": scene,
+        "d": d,
+        "pp": d.particle_particle,
+        "pw": d.particle_wall,
+        "g": G,
+        "periodic": scene.geometry.ends == "periodic",
+        "plates": bool(plate_ids),
+        "box": d.box,
+        "zbox": d.box[2],
+        "meshes": mesh_list,
+        "moving": [m for m in mesh_list if m["id"] != "pipe"],
+        "faceting_max": max(f["vertex_excess"] for f in faceting.values()),
+        "rolling": n.rolling_friction,
+        "rolling_model": " rolling_friction cdt" if n.rolling_friction > 0 else "",
+        "tangential_damping": "" if damped_tangent else " tangential_damping off",
+        "columns": " ".join(scene.output.dump_columns),
+        "class_seeds": _class_seeds(d),
+        "fill_region": {
+            "outer": scene.geometry.drum_radius - margin,
+            "inner": scene.geometry.pipe_radius + margin,
+            "z0": z0,
+            "z1": z1,
+            # A pour region must keep some height inside the drum.
+            "ceiling": scene.geometry.drum_radius - margin - 2 * scene.particles.radius_max,
+        },
+    }
+
+
+def _class_seeds(d: Derived) -> list[int]:
+    from .scene import next_prime
+
+    seeds = [d.seeds["templates"]]
+    while len(seeds) < len(d.class_radii):
+        seeds.append(next_prime(seeds[-1] + 1000))
+    return seeds
+
+
+def scene_record(scene: Scene, d: Derived, meshes: WallMeshes, created: str, engine: str) -> dict[str, Any]:
+    """The content of ``scene.toml``."""
+    return {
+        "run": {"name": scene.name, "id": scene.id, "created": created, "liggghts": engine, **environment_versions()},
+        "inputs": scene.to_dict(),
+        "derived": d.to_dict(),
+        "output": {
+            "dump_columns": list(scene.output.dump_columns),
+            "ring_dumps": f"{DUMP_DIR}/ring_*.bin",
+            "full_dumps": f"{DUMP_DIR}/full_*.bin",
+            "settled_dumps": f"{DUMP_DIR}/settled_*.bin",
+        },
+        "meshes": meshes.faceting_report(),
+    }
+
+
+def _engine_version() -> str:
+    try:
+        from .runner import engine_version
+    except ImportError:
+        return "unknown"
+    try:
+        return engine_version()
+    except Exception:  # no engine on this machine: rendering still works
+        return "not found"
+
+
+def render_run(
+    scene: Scene,
+    out_dir: str | Path = "runs",
+    name: str | None = None,
+    force: bool = False,
+    templates: str | Path | None = None,
+    mesh_cache: str | Path | None = None,
+) -> Path:
+    """Render a run folder for ``scene`` under ``out_dir`` and return its path.
+
+    Everything is written into a temporary folder beside the target and renamed at the
+    end, so a failure leaves nothing half-written.
+
+    Raises
+    ------
+    ConfigError
+        A scene value is out of range (``force`` admits an unsafe time step).
+    RunFolderError
+        The folder exists (refused unless ``force``; a folder with results is never touched).
+    """
+    scene.validate(force=force)
+    d = scene.derive()
+    out_dir = Path(out_dir)
+    target = out_dir / (name or scene.name)
+    if target.exists():
+        if has_results(target):
+            raise RunFolderError(f"run folder {str(target)!r} holds results; it is never overwritten (choose another --name)")
+        if not force:
+            raise RunFolderError(f"run folder {str(target)!r} exists; use --force to replace it")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meshes = scene_meshes(scene)
+    cache = Path(mesh_cache) if mesh_cache is not None else default_mesh_cache()
+    created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    context = _deck_context(scene, d, meshes, created)
+    fresh = deck.render("deck.lmp.j2", context, templates)
+    resume = deck.render("resume.lmp.j2", context, templates)
+    record = scene_record(scene, d, meshes, created, _engine_version())
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=out_dir))
+    try:
+        for sub in (DUMP_DIR, RESTART_DIR, MESH_DIR):
+            (tmp / sub).mkdir()
+        for mesh_id, prism in meshes.all().items():
+            shutil.copyfile(cached_stl(prism, cache), tmp / MESH_DIR / f"{mesh_id}.stl")
+        (tmp / DECK_FILE).write_text(fresh)
+        (tmp / RESUME_FILE).write_text(resume)
+        (tmp / SCENE_FILE).write_text(tomli_w.dumps(record))
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A run folder's ``scene.toml``, read back."""
+
+    path: Path
+    run: dict[str, Any]
+    inputs: dict[str, Any]
+    derived: dict[str, Any]
+    output: dict[str, Any]
+    meshes: dict[str, Any]
+
+    @property
+    def id(self) -> str:
+        return self.run["id"]
+
+    @property
+    def scene(self) -> Scene:
+        return Scene.from_dict(self.inputs)
+
+    @classmethod
+    def load(cls, run_dir: str | Path) -> "RunRecord":
+        path = Path(run_dir)
+        file = path / SCENE_FILE
+        if not file.is_file():
+            raise RunFolderError(f"{str(path)!r} is not a run folder (no {SCENE_FILE})")
+        data = tomllib.loads(file.read_text())
+        return cls(path, data["run"], data["inputs"], data["derived"], data["output"], data.get("meshes", {}))
+
+
+def find_runs(root: str | Path) -> list[Path]:
+    """Run folders at or below ``root`` (a run folder itself, or a folder of them), sorted."""
+    root = Path(root)
+    if (root / SCENE_FILE).is_file():
+        return [root]
+    if not root.is_dir():
+        raise RunFolderError(f"{str(root)!r} is neither a run folder nor a folder of runs")
+    return sorted(p.parent for p in root.glob(f"*/{SCENE_FILE}") if not p.parent.name.startswith("."))
