@@ -135,14 +135,19 @@ def scene_record(scene: Scene, d: Derived, meshes: WallMeshes, created: str, eng
 
 
 def _engine_version() -> str:
+    from .errors import EngineError
+    from .runner import engine_version, find_engine
+
     try:
-        from .runner import engine_version
-    except ImportError:
-        return "unknown"
-    try:
-        return engine_version()
-    except Exception:  # no engine on this machine: rendering still works
+        return engine_version(find_engine())
+    except EngineError:  # no engine on this machine: rendering still works
         return "not found"
+
+
+def deck_texts(scene: Scene, templates: str | Path | None = None, created: str = "") -> tuple[str, str]:
+    """The fresh and the resume deck of ``scene``, as text."""
+    context = _deck_context(scene, scene.derive(), scene_meshes(scene), created)
+    return deck.render("deck.lmp.j2", context, templates), deck.render("resume.lmp.j2", context, templates)
 
 
 def render_run(
@@ -178,13 +183,12 @@ def render_run(
     meshes = scene_meshes(scene)
     cache = Path(mesh_cache) if mesh_cache is not None else default_mesh_cache()
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    context = _deck_context(scene, d, meshes, created)
-    fresh = deck.render("deck.lmp.j2", context, templates)
-    resume = deck.render("resume.lmp.j2", context, templates)
+    fresh, resume = deck_texts(scene, templates, created)
     record = scene_record(scene, d, meshes, created, _engine_version())
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=out_dir))
     try:
+        tmp.chmod(0o755)  # mkdtemp makes it private; a run folder is not
         for sub in (DUMP_DIR, RESTART_DIR, MESH_DIR):
             (tmp / sub).mkdir()
         for mesh_id, prism in meshes.all().items():

@@ -1,0 +1,427 @@
+"""Solid volume of a set of spheres inside bins, counted on voxels.
+
+The paper (section 2.2) measures the packing fraction of a bin by dividing space into a fine grid
+of voxels and counting the voxels that fall inside any sphere; this module does that without
+voxelising the whole drum.
+
+Method
+------
+* One global voxel lattice, anchored at a fixed ``origin``: voxel ``(i, j, k)`` is the cube of side
+  ``h`` whose centre is ``origin + (i + 0.5, j + 0.5, k + 0.5) * h``. Voxels of different spheres
+  coincide, so overlapping spheres can be de-duplicated exactly.
+* A voxel is solid when its centre lies inside (or on) a sphere. Only the cube of voxels around
+  each sphere is visited, batched in NumPy over spheres of the same voxel extent.
+* The solid voxels are de-duplicated (a bitmap over the bounding box of the spheres, split into
+  slabs along x when that box is large), so a voxel covered by two overlapping spheres counts once.
+* Each unique solid voxel is given to a bin by ``bin_of_point`` at its centre; the solid volume of a
+  bin is its voxel count times ``h**3``. A sphere crossing a bin edge is thus cut at that edge,
+  whatever the edge's shape (plane, cylinder, pipe surface).
+
+The packing fraction of a bin is this solid volume divided by the bin's *geometric* volume (for
+the ring's annular sectors :func:`annular_sector_volume`), not by the volume of its voxels.
+
+Accuracy and the default voxel size
+-----------------------------------
+Counting voxel centres is unbiased when the spheres sit at random with respect to the lattice:
+averaged over positions, the expected count is exactly the volume over ``h**3``. What the voxel
+size sets is the scatter. Measured (``tests/test_voxel.py`` holds the tables and the script
+conditions):
+
+==========  ======================  ===================  =====================
+h / r_mean  one sphere, rms error   ring bin packing     ring compute, 20k bed
+            (random offsets)        rms abs. error       (bench, ms per frame)
+==========  ======================  ===================  =====================
+0.40        3.7 %                   1.1e-3               see bench
+0.20        0.90 %                  2.9e-4
+0.10        0.24 %                  8.5e-5
+==========  ======================  ===================  =====================
+
+The default is ``DEFAULT_VOXEL_FRACTION = 0.2`` times the mean radius (0.8 mm for the paper's 4 mm
+beads): the packing of a ring bin (about 20 to 40 spheres) then carries an rms voxel error of
+3e-4 (0.05 % of a packing near 0.6), ten times below the revolution-to-revolution spread of a DEM
+run, while the ring's voxel work stays well under the cost of reading a frame (see
+``bench/bench_voxel.py``). Lattices aligned with the voxel grid are the worst case (no averaging
+over offsets): simple cubic at h = 0.2 r is off by 0.5 %, FCC by 0.4 %.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+from drumlig.errors import AnalysisError, ConfigError
+
+__all__ = [
+    "DEFAULT_VOXEL_FRACTION",
+    "BoxBins",
+    "annular_sector_volume",
+    "default_voxel_size",
+    "sphere_volume_in_bins",
+    "voxel_counts_in_bins",
+]
+
+#: Default voxel edge as a fraction of the mean sphere radius (see the module docstring).
+DEFAULT_VOXEL_FRACTION = 0.2
+
+# Elements of one batched cube array (float64 distances and int32 keys: ~50 MB at this size).
+_CHUNK_ELEMENTS = 1 << 22
+# Voxels in one slab's bitmap (bytes); the bounding box is cut into slabs along x to stay below.
+_BITMAP_LIMIT = 1 << 26
+# Estimated solid voxels handled in one slab (bounds the memory of the collected keys).
+_SLAB_VOXELS = 1 << 23
+#: Sub-points per axis used to share a prism column that straddles a bin edge between the bins.
+DEFAULT_EDGE_SUBSAMPLES = 8
+# A single sphere's cube may not exceed this many voxels (radius / h about 128).
+_MAX_CUBE = 1 << 24
+
+
+def default_voxel_size(radii, fraction: float = DEFAULT_VOXEL_FRACTION) -> float:
+    """Default voxel edge: ``fraction`` times the mean of ``radii`` (m)."""
+    r = np.asarray(radii, dtype=float).ravel()
+    if r.size == 0:
+        raise AnalysisError("cannot derive a voxel size from an empty set of radii")
+    if not fraction > 0:
+        raise ConfigError(f"voxel fraction must be > 0, got {fraction!r}")
+    mean = float(r.mean())
+    if not mean > 0 or not math.isfinite(mean):
+        raise AnalysisError(f"mean radius must be a positive finite number, got {mean!r}")
+    return fraction * mean
+
+
+def annular_sector_volume(r_inner, r_outer, theta_lo, theta_hi, length, *, degrees: bool = False):
+    """Geometric volume of annular sectors: ``(theta_hi - theta_lo) / 2 * (r_outer**2 - r_inner**2) * length``.
+
+    Angles are in radians unless ``degrees=True``. Broadcasts over array arguments.
+    """
+    dtheta = np.asarray(theta_hi, dtype=float) - np.asarray(theta_lo, dtype=float)
+    if degrees:
+        dtheta = np.deg2rad(dtheta)
+    r1 = np.asarray(r_inner, dtype=float)
+    r2 = np.asarray(r_outer, dtype=float)
+    return 0.5 * dtheta * (r2 * r2 - r1 * r1) * np.asarray(length, dtype=float)
+
+
+class BoxBins:
+    """Regular grid of box bins over ``[lo, hi)`` with ``shape`` bins per axis.
+
+    Callable as a ``bin_of_point``: returns the flat (C-order) bin index of each point, -1 outside.
+    ``volumes`` holds the geometric volume of every bin.
+    """
+
+    def __init__(self, lo: Sequence[float], hi: Sequence[float], shape: Sequence[int] = (1, 1, 1)):
+        self.lo = np.asarray(lo, dtype=float).reshape(3)
+        self.hi = np.asarray(hi, dtype=float).reshape(3)
+        self.shape = tuple(int(s) for s in shape)
+        if len(self.shape) != 3 or min(self.shape) < 1:
+            raise ConfigError(f"box bin shape must be three positive integers, got {shape!r}")
+        if not np.all(self.hi > self.lo):
+            raise ConfigError(f"box bins need hi > lo on every axis, got lo={lo!r}, hi={hi!r}")
+        self.n_bins = int(np.prod(self.shape))
+        self.cell = (self.hi - self.lo) / np.asarray(self.shape)
+        self.volumes = np.full(self.n_bins, float(np.prod(self.cell)))
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=float)
+        idx = np.floor((p - self.lo) / self.cell).astype(np.int64)
+        shp = np.asarray(self.shape)
+        inside = np.all((p >= self.lo) & (p < self.hi) & (idx >= 0) & (idx < shp), axis=1)
+        flat = (idx[:, 0] * shp[1] + idx[:, 1]) * shp[2] + idx[:, 2]
+        return np.where(inside, flat, -1)
+
+
+def _check_spheres(centres, radii) -> tuple[np.ndarray, np.ndarray]:
+    c = np.asarray(centres, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 3:
+        raise AnalysisError(f"centres must have shape (N, 3), got {c.shape}")
+    if r.ndim == 0:
+        r = np.full(len(c), float(r))
+    if r.shape != (len(c),):
+        raise AnalysisError(f"radii must have shape ({len(c)},), got {r.shape}")
+    if len(r) and not (np.all(np.isfinite(c)) and np.all(np.isfinite(r))):
+        raise AnalysisError("centres and radii must be finite")
+    if len(r) and np.any(r < 0):
+        raise AnalysisError("radii must be >= 0")
+    return c, r
+
+
+def voxel_counts_in_bins(
+    centres,
+    radii,
+    bin_of_point: Callable[[np.ndarray], np.ndarray],
+    n_bins: int,
+    voxel_size: float,
+    *,
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+    prism_z_range: tuple[float, float] | None = None,
+    edge_subsamples: int = DEFAULT_EDGE_SUBSAMPLES,
+) -> np.ndarray:
+    """Number of unique solid voxels in each bin, shape ``(n_bins,)`` int64.
+
+    Same arguments as :func:`sphere_volume_in_bins`, which multiplies this by ``voxel_size**3``.
+    """
+    c, r = _check_spheres(centres, radii)
+    h = float(voxel_size)
+    if not (h > 0 and math.isfinite(h)):
+        raise ConfigError(f"voxel_size must be a positive finite length, got {voxel_size!r}")
+    n_bins = int(n_bins)
+    if n_bins < 1:
+        raise ConfigError(f"n_bins must be >= 1, got {n_bins}")
+    o = np.asarray(origin, dtype=float).reshape(3)
+    s_sub = int(edge_subsamples)
+    if s_sub < 1:
+        raise ConfigError(f"edge_subsamples must be >= 1, got {edge_subsamples!r}")
+    counts = np.zeros(n_bins, dtype=np.float64)
+    if len(r) == 0:
+        return counts
+
+    rel = (c - o) / h  # centres in voxel units
+    rr = r / h
+    # Voxel i (centre at i + 0.5) is a candidate when |i + 0.5 - rel| <= rr on every axis.
+    lo = np.ceil(rel - rr[:, None] - 0.5).astype(np.int64)
+    hi = np.floor(rel + rr[:, None] - 0.5).astype(np.int64)
+    z_mid = None
+    if prism_z_range is not None:
+        zlo, zhi = (float(v) for v in prism_z_range)
+        if not zhi > zlo:
+            raise ConfigError(f"prism_z_range needs zhi > zlo, got {prism_z_range!r}")
+        # voxel layers k (spanning [o_z + k h, o_z + (k + 1) h)) that overlap [zlo, zhi); the two
+        # end layers count with the fraction of their thickness inside the range.
+        kmin = math.floor((zlo - o[2]) / h)
+        kmax = math.ceil((zhi - o[2]) / h) - 1
+        lo[:, 2] = np.maximum(lo[:, 2], kmin)
+        hi[:, 2] = np.minimum(hi[:, 2], kmax)
+        z_mid = 0.5 * (zlo + zhi)
+    keep = np.all(hi >= lo, axis=1)
+    if not np.any(keep):
+        return counts
+    lo, hi, rel, rr = lo[keep], hi[keep], rel[keep], rr[keep]
+
+    ext = hi - lo + 1
+    if int(ext.max(axis=1).max()) ** 3 > _MAX_CUBE:
+        raise ConfigError(
+            f"voxel_size {h:g} is too small for radius {float(r.max()):g} "
+            f"(more than {_MAX_CUBE} voxels per sphere)"
+        )
+    gmin = lo.min(axis=0)
+    gmax = hi.max(axis=0)
+    ny = int(gmax[1] - gmin[1] + 1)
+    nz = int(gmax[2] - gmin[2] + 1)
+    nx = int(gmax[0] - gmin[0] + 1)
+    if ny * nz > _BITMAP_LIMIT:
+        raise ConfigError(
+            f"voxel_size {h:g} is too small for the extent of the spheres "
+            f"({ny} x {nz} voxels across one x slab)"
+        )
+
+    # Slabs along x bound both the bitmap and the list of keys.
+    est_voxels = float(np.sum(4.0 / 3.0 * np.pi * rr**3))
+    n_slabs = max(1, math.ceil(est_voxels / _SLAB_VOXELS), math.ceil(nx * ny * nz / _BITMAP_LIMIT))
+    n_slabs = min(n_slabs, nx)
+    edges = gmin[0] + np.round(np.linspace(0, nx, n_slabs + 1)).astype(np.int64)
+
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (lo[:, 0] < b) & (hi[:, 0] >= a)
+        if not np.any(sel):
+            continue
+        slo = lo[sel].copy()
+        shi = hi[sel].copy()
+        slo[:, 0] = np.maximum(slo[:, 0], a)
+        shi[:, 0] = np.minimum(shi[:, 0], b - 1)
+        base = np.array([a, gmin[1], gmin[2]], dtype=np.int64)
+        dims = (int(b - a), ny, nz)
+        bitmap = _solid_bitmap(slo, shi, rel[sel], rr[sel], base, dims)
+        if prism_z_range is None:
+            uk = np.flatnonzero(bitmap)
+            if uk.size == 0:
+                continue
+            ix, rem = np.divmod(uk, ny * nz)
+            iy, iz = np.divmod(rem, nz)
+            idx = np.stack([ix, iy, iz], axis=1) + base
+            pts = o + (idx + 0.5) * h
+            bins = _call_binner(bin_of_point, pts, n_bins)
+            ok = bins >= 0
+            counts += np.bincount(bins[ok], minlength=n_bins)
+        else:
+            grid = bitmap.reshape(dims[0] * ny, nz)
+            col_counts = grid.sum(axis=1, dtype=np.int64).astype(float)
+            kz = base[2] + np.arange(nz)
+            wz = (np.minimum(zhi, o[2] + (kz + 1) * h) - np.maximum(zlo, o[2] + kz * h)) / h
+            for j in np.flatnonzero(wz < 1.0):
+                col_counts -= grid[:, j] * (1.0 - max(wz[j], 0.0))
+            cols = np.flatnonzero(col_counts > 0)
+            if cols.size == 0:
+                continue
+            ix, iy = np.divmod(cols, ny)
+            counts += _prism_columns(
+                bin_of_point,
+                n_bins,
+                ix + base[0],
+                iy + base[1],
+                col_counts[cols],
+                o,
+                h,
+                z_mid,
+                s_sub,
+            )
+    return counts
+
+
+def sphere_volume_in_bins(
+    centres,
+    radii,
+    bin_of_point: Callable[[np.ndarray], np.ndarray],
+    n_bins: int,
+    voxel_size: float,
+    *,
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+    prism_z_range: tuple[float, float] | None = None,
+    edge_subsamples: int = DEFAULT_EDGE_SUBSAMPLES,
+) -> np.ndarray:
+    """Solid volume (m^3) of the union of spheres inside each bin, counted on voxels.
+
+    Parameters
+    ----------
+    centres : (N, 3) array
+        Sphere centres (m).
+    radii : (N,) array or scalar
+        Sphere radii (m).
+    bin_of_point : callable
+        Maps an ``(M, 3)`` array of points to an ``(M,)`` integer array of bin indices in
+        ``[0, n_bins)``, or -1 for points in no bin. Called on voxel centres.
+    n_bins : int
+        Number of bins.
+    voxel_size : float
+        Voxel edge ``h`` (m). The accuracy knob: report it beside the result. A good default is
+        :func:`default_voxel_size` (``0.2`` times the mean radius: rms error 0.9 % on one
+        sphere, 3e-4 on the packing of a ring bin; see the module docstring).
+    origin : 3 floats
+        Anchor of the global voxel lattice (voxel corners at ``origin + integer * h``).
+    prism_z_range : (zlo, zhi), optional
+        Declare that the bins are prisms along z: ``bin_of_point`` does not depend on z inside
+        ``[zlo, zhi)`` and every point outside it is in no bin. The function is then called once
+        per (x, y) voxel column (at ``z = (zlo + zhi) / 2``) instead of once per voxel, and voxels
+        whose centres fall outside ``[zlo, zhi)`` are dropped. Same voxels, same result, less work.
+
+    Returns
+    -------
+    (n_bins,) float array
+        Solid volume per bin; divide by the bins' geometric volumes for a packing fraction.
+    """
+    counts = voxel_counts_in_bins(
+        centres,
+        radii,
+        bin_of_point,
+        n_bins,
+        voxel_size,
+        origin=origin,
+        prism_z_range=prism_z_range,
+        edge_subsamples=edge_subsamples,
+    )
+    return counts * float(voxel_size) ** 3
+
+
+def _call_binner(bin_of_point, pts: np.ndarray, n_bins: int) -> np.ndarray:
+    bins = np.asarray(bin_of_point(pts))
+    if bins.shape != (len(pts),):
+        raise AnalysisError(f"bin_of_point returned shape {bins.shape}, expected ({len(pts)},)")
+    if not np.issubdtype(bins.dtype, np.integer):
+        raise AnalysisError(f"bin_of_point must return integers, got dtype {bins.dtype}")
+    bins = bins.astype(np.int64, copy=False)
+    if bins.size and (bins.min() < -1 or bins.max() >= n_bins):
+        raise AnalysisError(f"bin_of_point returned indices outside [-1, {n_bins})")
+    return bins
+
+
+def _prism_columns(bin_of_point, n_bins, ix, iy, col_counts, o, h, z_mid, s_sub) -> np.ndarray:
+    """Voxel counts per bin from solid-voxel counts of (x, y) columns, for prism bins.
+
+    A column whose four corners fall in one bin goes to that bin whole. A column straddling an
+    edge is shared among bins in proportion to the part of its cross-section in each, estimated
+    on ``s_sub x s_sub`` sub-points (with ``s_sub = 1``: the whole column to the bin of its centre).
+    """
+    out = np.zeros(n_bins)
+    w = col_counts.astype(float)
+    if s_sub == 1:
+        pts = np.empty((ix.size, 3))
+        pts[:, 0] = o[0] + (ix + 0.5) * h
+        pts[:, 1] = o[1] + (iy + 0.5) * h
+        pts[:, 2] = z_mid
+        b = _call_binner(bin_of_point, pts, n_bins)
+        ok = b >= 0
+        out += np.bincount(b[ok], weights=w[ok], minlength=n_bins)
+        return out
+    # Bins at the column corners (each corner evaluated once).
+    cx = np.concatenate([ix, ix + 1, ix, ix + 1])
+    cy = np.concatenate([iy, iy, iy + 1, iy + 1])
+    x0, y0 = int(cx.min()), int(cy.min())
+    span = int(cy.max()) - y0 + 1
+    ckey = (cx - x0) * span + (cy - y0)
+    ukey, inv = np.unique(ckey, return_inverse=True)
+    ux, uy = np.divmod(ukey, span)
+    pts = np.empty((ukey.size, 3))
+    pts[:, 0] = o[0] + (ux + x0) * h
+    pts[:, 1] = o[1] + (uy + y0) * h
+    pts[:, 2] = z_mid
+    cb = _call_binner(bin_of_point, pts, n_bins)[inv.ravel()].reshape(4, -1)
+    pure = np.all(cb == cb[0], axis=0)
+    ok = pure & (cb[0] >= 0)
+    out += np.bincount(cb[0][ok], weights=w[ok], minlength=n_bins)
+    mixed = np.flatnonzero(~pure)
+    if mixed.size:
+        f = (np.arange(s_sub) + 0.5) / s_sub
+        fx, fy = np.meshgrid(f, f, indexing="ij")
+        sub = np.empty((mixed.size, s_sub * s_sub, 3))
+        sub[:, :, 0] = o[0] + (ix[mixed][:, None] + fx.ravel()) * h
+        sub[:, :, 1] = o[1] + (iy[mixed][:, None] + fy.ravel()) * h
+        sub[:, :, 2] = z_mid
+        b = _call_binner(bin_of_point, sub.reshape(-1, 3), n_bins)
+        ws = np.repeat(w[mixed] / (s_sub * s_sub), s_sub * s_sub)
+        ok = b >= 0
+        out += np.bincount(b[ok], weights=ws[ok], minlength=n_bins)
+    return out
+
+
+def _solid_bitmap(lo, hi, rel, rr, base, dims) -> np.ndarray:
+    """Boolean bitmap (flat, C order over ``dims``) of the voxels whose centres lie in a sphere.
+
+    ``lo``/``hi`` are inclusive per-sphere voxel index ranges (already clipped to the slab),
+    ``base`` the index of the bitmap's first voxel.
+    """
+    nx, ny, nz = dims
+    bitmap = np.zeros(nx * ny * nz, dtype=bool)
+    ext = hi - lo + 1
+    m_all = ext.max(axis=1)
+    order = np.argsort(m_all, kind="stable")
+    m_sorted = m_all[order]
+    bounds = np.flatnonzero(np.diff(m_sorted)) + 1
+    starts = np.concatenate([[0], bounds])
+    stops = np.concatenate([bounds, [len(order)]])
+    strides = (ny * nz, nz, 1)
+    for s0, s1 in zip(starts, stops):
+        m = int(m_sorted[s0])
+        group = order[s0:s1]
+        per = max(1, _CHUNK_ELEMENTS // (m**3))
+        ar = np.arange(m)
+        for g0 in range(0, len(group), per):
+            g = group[g0 : g0 + per]
+            d2 = None
+            key = None
+            for axis in range(3):
+                pos = lo[g, axis][:, None] + ar  # (G, m) voxel indices along this axis
+                d = pos + 0.5 - rel[g, axis][:, None]
+                d *= d
+                d[ar[None, :] >= ext[g, axis][:, None]] = np.inf  # beyond this sphere's range
+                k = ((pos - base[axis]) * strides[axis]).astype(np.int32)
+                shape = [len(g), 1, 1, 1]
+                shape[axis + 1] = m
+                d = d.reshape(shape)
+                k = k.reshape(shape)
+                d2 = d if d2 is None else d2 + d
+                key = k if key is None else key + k
+            inside = d2 <= (rr[g] ** 2)[:, None, None, None]
+            key = np.broadcast_to(key, inside.shape)
+            bitmap[key[inside]] = True
+    return bitmap
