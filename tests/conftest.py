@@ -1,0 +1,47 @@
+"""Shared fixtures: real LIGGGHTS runs of the small scene, made once per test session."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from drumlig.scene import Fill, Numerics, small_scene
+from drumlig.workspace import render_run
+
+
+def engine_path() -> str:
+    path = shutil.which("lmp_liggghts") or shutil.which("liggghts")
+    if path is None:
+        pytest.fail("LIGGGHTS is not installed: apt-get install liggghts (see README.md)")
+    return path
+
+
+def run_engine(run_dir: Path, deck: str = "deck.lmp", *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run a rendered deck in its folder, screen output to log.screen."""
+    with open(run_dir / "log.screen", "w") as screen:
+        return subprocess.run([engine_path(), "-in", deck, "-log", "log.liggghts", *args], cwd=run_dir,
+                              stdout=screen, stderr=subprocess.STDOUT, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def mesh_cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("meshes")
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory, mesh_cache) -> Path:
+    """The small scene rendered and run for one revolution (about 10 s on one core)."""
+    out = tmp_path_factory.mktemp("runs")
+    run = render_run(small_scene(), out, mesh_cache=mesh_cache)
+    proc = run_engine(run)
+    assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]
+    return run
+
+
+def settle_only(beta: float, out: Path, cache: Path) -> Path:
+    """The small scene at ``beta``, rendered with a token rotation (the fill is what counts)."""
+    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.02, transient_revolutions=0.0)
+    return render_run(small_scene(fill=Fill(beta=beta), numerics=numerics), out, mesh_cache=cache)

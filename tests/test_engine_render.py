@@ -1,0 +1,72 @@
+"""Rendered decks run in the real engine: the small scene, binary collisions, settled beds."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+
+import numpy as np
+import pytest
+
+from conftest import run_engine, settle_only
+from drumlig.bed import surface_height
+from drumlig.dump import read_frames
+from drumlig.scene import Scene
+from drumlig.verify import run_collision
+from drumlig.workspace import RunRecord
+
+pytestmark = pytest.mark.engine
+
+
+def frames(run, pattern):
+    record = RunRecord.load(run)
+    return list(read_frames(sorted(run.glob(pattern)), columns=record.output["dump_columns"]))
+
+
+def test_small_scene_runs_without_loss_and_the_drum_turns(small_run):
+    log = (small_run / "log.screen").read_text()
+    assert "ERROR" not in log
+    record = RunRecord.load(small_run)
+    full = frames(small_run, "dumps/full_*.bin")
+    settled = frames(small_run, "dumps/settled_*.bin")[0]
+    assert full[-1].timestep >= record.derived["steps_total"] - record.derived["full_dump_every"]
+    # No atom lost between the settled bed and the end of rotation.
+    assert {f.natoms for f in full} == {settled.natoms}
+    # Counter-clockwise about +z: beads at the wall move with it, v_theta > 0, near its speed.
+    last = full[-1]
+    x, y, vx, vy = last["x"], last["y"], last["vx"], last["vy"]
+    rho = np.hypot(x, y)
+    wall = rho > record.inputs["geometry"]["drum_radius"] - 2 * record.derived["diameter_mean"] / 2 * 2
+    v_theta = (x * vy - y * vx) / rho
+    rim = record.derived["omega"] * record.inputs["geometry"]["drum_radius"]
+    assert 0.5 * rim < v_theta[wall].mean() < 1.05 * rim
+    # The ring dumps hold only the particles near the pipe.
+    ring = frames(small_run, "dumps/ring_*.bin")[-1]
+    rho_ring = np.hypot(ring["x"], ring["y"])
+    assert rho_ring.max() <= record.derived["ring_dump_outer"] + 1e-9
+    assert ring.natoms < last.natoms
+
+
+@pytest.mark.parametrize("kind", ["pair", "wall"])
+def test_collision_matches_the_spring_dashpot_formulas(kind):
+    s = Scene()
+    d = s.derive()
+    contact = d.particle_particle if kind == "pair" else d.particle_wall
+    result = run_collision(kind, contact, s.particles.radius, s.particles.material.density)
+    assert result.restitution_error < 0.005, result
+    assert result.contact_time_error < 0.01, result
+
+
+def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
+    betas = (-0.5, 0.5, 1.5)
+    runs = [settle_only(beta, tmp_path, mesh_cache) for beta in betas]
+    with cf.ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(run_engine, runs))
+    for beta, run, proc in zip(betas, runs, results):
+        assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]
+        record = RunRecord.load(run)
+        geometry = record.inputs["geometry"]
+        bed = frames(run, "dumps/settled_*.bin")[0]
+        surface = surface_height(bed["y"], bed["radius"], geometry["drum_radius"],
+                                 record.derived["pipe_radius"], geometry["drum_length"])
+        h0 = record.derived["h0"]
+        assert abs(surface - h0) < record.derived["diameter_mean"], (beta, surface, h0)
