@@ -18,7 +18,12 @@ no column names, so binary reads need ``columns``.
 
 Text frames are the usual ``ITEM: TIMESTEP`` / ``NUMBER OF ATOMS`` /
 ``BOX BOUNDS`` / ``ATOMS <names>`` blocks; ``.gz`` files (any file starting
-with the gzip magic) are decompressed in memory.
+with the gzip magic) are decompressed in memory.  LIGGGHTS prints reals with
+``%g`` by default: 6 significant digits, a relative error up to 5e-6.
+
+A last frame the file ends inside (a run still writing, or killed) is skipped
+with a :class:`DumpWarning`; a corrupt frame raises :class:`DumpError` naming
+the file and the frame.
 
 Examples
 --------
@@ -449,7 +454,8 @@ def _walk_chunks(path, buf, pos, where, size_one, nchunks):
             raise _Truncated(where)
         (n,) = _BIN_COUNT.unpack_from(buf, pos)
         if n < 0 or n % size_one:
-            raise _corrupt(path, where, f"chunk of {n} values is not a whole number of atoms x {size_one}")
+            reason = f"chunk of {n} values is not a whole number of atoms x {size_one}"
+            raise _corrupt(path, where, reason)
         pos += _BIN_COUNT.size
         chunks.append((pos, n))
         pos += 8 * n
@@ -501,8 +507,11 @@ def _peek_timestep(buf, offset: int) -> int | None:
 def _parse_text_header(path, header: bytes, offset, ordinal):
     """Timestep, atom count, box, tilt and column names from the ITEM lines."""
     lines = header.decode("ascii", "replace").split("\n")
-    # Keyed by the first word: TIMESTEP, NUMBER (of atoms), BOX, ATOMS, UNITS, ...
-    items = {ln.split()[1]: i for i, ln in enumerate(lines) if ln.startswith("ITEM: ") and ln.split()[1:]}
+    items = {}  # line of each ITEM by its first word: TIMESTEP, NUMBER (of atoms), BOX, ...
+    for i, line in enumerate(lines):
+        words = line.split()
+        if len(words) > 1 and words[0] == "ITEM:":
+            items[words[1]] = i
     atoms_line = lines[-1]
     try:
         ts = int(lines[items["TIMESTEP"] + 1])

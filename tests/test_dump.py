@@ -241,9 +241,11 @@ def test_columns_are_writable_float64(tmp_path):
 @pytest.mark.parametrize("kind", ["bin", "txt"])
 def test_many_frames_in_one_file(tmp_path, kind):
     datas = {ts: atoms(n, ts) for ts, n in [(0, 3), (100, 5), (200, 4)]}
-    make = bin_frame if kind == "bin" else text_frame
-    path = write(tmp_path / f"all.{kind}", b"".join(make(ts, d).encode() if kind == "txt"
-                                                    else make(ts, d) for ts, d in datas.items()))
+    if kind == "bin":
+        content = b"".join(bin_frame(ts, d, chunks=[1, len(d) - 1]) for ts, d in datas.items())
+    else:
+        content = "".join(text_frame(ts, d) for ts, d in datas.items())
+    path = write(tmp_path / f"all.{kind}", content)
     index = list_frames(path)
     assert [(e.timestep, e.natoms) for e in index] == [(0, 3), (100, 5), (200, 4)]
     assert index[0].offset == 0 and index[1].offset > 0 and all(isinstance(e, FrameIndex) for e in index)
@@ -282,7 +284,8 @@ def test_duplicate_timestep_yielded_once_from_later_file(tmp_path, newer):
 
 def test_duplicate_timestep_within_one_file_keeps_the_later(tmp_path):
     first, second = atoms(3, 1), atoms(5, 2)
-    path = write(tmp_path / "d.bin", bin_frame(100, first) + bin_frame(200, first) + bin_frame(100, second))
+    content = bin_frame(100, first) + bin_frame(200, first) + bin_frame(100, second)
+    path = write(tmp_path / "d.bin", content)
     frames = list(read_frames(path, columns=NAMES))
     assert [f.timestep for f in frames] == [100, 200]
     assert_frame(frames[0], 100, second)
@@ -319,7 +322,8 @@ def test_empty_file_warns(tmp_path):
 
 
 def _cuts(whole: int, last_start: int) -> list[int]:
-    """Cut points inside the last frame: in the header, at a chunk count, mid-values, 1 byte short."""
+    """Cut points in the last frame: in the timestep, in the box, where the first
+    chunk's values start, mid-values, one byte short."""
     return [last_start + 5, last_start + 60, last_start + 104, last_start + 150, whole - 1]
 
 
@@ -408,7 +412,8 @@ def _text_with_row(row: str, ts=200) -> str:
     (text_frame(200, atoms(4)).replace(" radius \n", " \n"), "row 1 has 9 fields, expected 8"),
     (text_frame(200, atoms(4)).replace(" radius \n", " \n").replace(" \n", "\n"),
      "row 1 has 9 fields, expected 8"),
-    (text_frame(200, atoms(4)).replace("NUMBER OF ATOMS\n4", "NUMBER OF ATOMS\n5"), "4 atom rows, header says 5"),
+    (text_frame(200, atoms(4)).replace("NUMBER OF ATOMS\n4", "NUMBER OF ATOMS\n5"),
+     "4 atom rows, header says 5"),
     (text_frame(200, atoms(4)).replace("NUMBER OF ATOMS\n4", "NUMBER OF ATOMS\n-4"), "atom count -4"),
     (text_frame(200, atoms(4)).replace("TIMESTEP\n200", "TIMESTEP\nxyz"), "bad frame header"),
 ])
