@@ -27,6 +27,7 @@ import pandas as pd
 
 from drumlig.errors import AnalysisError, ConfigError, NotComputedError
 from drumlig.fields.voxel import (
+    DEFAULT_EDGE_SUBSAMPLES,
     DEFAULT_VOXEL_FRACTION,
     annular_sector_volume,
     default_voxel_size,
@@ -188,6 +189,7 @@ class RingField:
             "speed_scale": self.speed_scale,
             "packing": self.with_packing,
             "voxel_origin": self.voxel_origin,
+            "edge_subsamples": DEFAULT_EDGE_SUBSAMPLES if self.with_packing else None,
         }
 
     def angular_bin(self, x, y) -> np.ndarray:
@@ -228,10 +230,11 @@ class RingField:
         rho2 = x * x + y * y
         # Candidates: spheres that may overlap the ring (all centres in it are among them).
         reach = float(rad.max()) if (rad is not None and len(rad)) else 0.0
-        r_in_lo = max(self.pipe_radius - reach, 0.0)
+        r_in_lo = max(self.pipe_radius - reach, 0.0) * (1.0 - 1e-9)  # margins: float safety only
+        r_out_hi = (self.r_outer + reach) * (1.0 + 1e-9)
         near = (
             (rho2 >= r_in_lo * r_in_lo)
-            & (rho2 < (self.r_outer + reach) ** 2)
+            & (rho2 < r_out_hi * r_out_hi)
             & (z >= zlo - reach)
             & (z < zhi + reach)
         )
@@ -400,6 +403,8 @@ class RingAverage:
 
     Use: ``prepare()``, ``accumulate(time, positions, velocities, radii)`` per frame,
     ``conclude()``; or ``run(frames)``. Results: ``per_revolution``, ``profile`` (DataFrames).
+    Each accumulated frame is computed with ``ring_field``, which therefore holds the results of
+    the last frame afterwards.
     """
 
     def __init__(self, ring_field: RingField, omega: float, t_start: float, period: float | None = None):

@@ -13,35 +13,52 @@ Method
   each sphere is visited, batched in NumPy over spheres of the same voxel extent.
 * The solid voxels are de-duplicated (a bitmap over the bounding box of the spheres, split into
   slabs along x when that box is large), so a voxel covered by two overlapping spheres counts once.
-* Each unique solid voxel is given to a bin by ``bin_of_point`` at its centre; the solid volume of a
-  bin is its voxel count times ``h**3``. A sphere crossing a bin edge is thus cut at that edge,
-  whatever the edge's shape (plane, cylinder, pipe surface).
+* Each unique solid voxel is given to a bin by ``bin_of_point``: whole to the bin of its eight
+  corners when they agree, and shared among bins by ``4 x 4 x 4`` sub-points when it straddles a
+  bin edge. The solid volume of a bin is its (fractional) voxel count times ``h**3``. A sphere
+  crossing a bin edge is thus cut at that edge, whatever the edge's shape (plane, cylinder, pipe
+  surface), to a small fraction of a voxel. Without the sharing, the bin's outline is a staircase
+  on the voxel lattice, fixed in space: its volume error does not average out over spheres or
+  frames and dominates the error of thin bins (measured: 5x to 10x the errors below).
+* Prism bins (``prism_z_range``: bins that are prisms along z over ``[zlo, zhi)``, as the ring's
+  sectors and the cross-section cells are) take a faster path: the solid voxels are summed per
+  (x, y) column, the two end layers weighted by the fraction of their thickness inside
+  ``[zlo, zhi)``, and ``bin_of_point`` is called per column (corners, then ``8 x 8`` sub-points of
+  the columns straddling an edge) instead of per voxel.
 
 The packing fraction of a bin is this solid volume divided by the bin's *geometric* volume (for
 the ring's annular sectors :func:`annular_sector_volume`), not by the volume of its voxels.
 
 Accuracy and the default voxel size
 -----------------------------------
-Counting voxel centres is unbiased when the spheres sit at random with respect to the lattice:
-averaged over positions, the expected count is exactly the volume over ``h**3``. What the voxel
-size sets is the scatter. Measured (``tests/test_voxel.py`` holds the tables and the script
-conditions):
+Counting voxel centres is unbiased for spheres placed at random with respect to the lattice; the
+voxel size sets the scatter. Measured (``tests/test_voxel.py``, ``bench/bench_voxel.py``):
 
-==========  ======================  ===================  =====================
-h / r_mean  one sphere, rms error   ring bin packing     ring compute, 20k bed
-            (random offsets)        rms abs. error       (bench, ms per frame)
-==========  ======================  ===================  =====================
-0.40        3.7 %                   1.1e-3               see bench
-0.20        0.90 %                  2.9e-4
-0.10        0.24 %                  8.5e-5
-==========  ======================  ===================  =====================
+=======  ==============  ==================  ==================  ==============  ==============
+h / r    one sphere,     ring bin packing,   ring bin packing,   SC lattice,     FCC lattice,
+         rms rel. error  rms abs. error,     rms abs. error,     rms rel. error  rms rel. error
+         (random place)  bed in lower half   pipe buried         (8 shifts)      (8 shifts)
+=======  ==============  ==================  ==================  ==============  ==============
+0.40     3.8e-2          3.5e-3              4.6e-3              6.3e-2          1.2e-2
+0.20     1.1e-2          5.3e-4              9.0e-4              1.0e-2          5.0e-3
+0.10     2.6e-3          2.8e-4              2.3e-4              3.4e-3          2.0e-3
+0.05     6.1e-4          -                   -                   8.3e-4          2.2e-4
+=======  ==============  ==================  ==================  ==============  ==============
+
+(Ring: the bench scene, 20 bins of a one-diameter ring around a 0.02 m pipe, 4 mm +-10 % beads,
+against the exact union of the spheres' z-chords integrated on a fine polar grid. Lattices: a box
+of touching spheres, the lattice shifted at random relative to the voxels; every sphere then has
+the same offset (SC) or one of four (FCC), so these are near worst cases.)
 
 The default is ``DEFAULT_VOXEL_FRACTION = 0.2`` times the mean radius (0.8 mm for the paper's 4 mm
-beads): the packing of a ring bin (about 20 to 40 spheres) then carries an rms voxel error of
-3e-4 (0.05 % of a packing near 0.6), ten times below the revolution-to-revolution spread of a DEM
-run, while the ring's voxel work stays well under the cost of reading a frame (see
-``bench/bench_voxel.py``). Lattices aligned with the voxel grid are the worst case (no averaging
-over offsets): simple cubic at h = 0.2 r is off by 0.5 %, FCC by 0.4 %.
+beads). Over the paper's drum length (0.16 m) a ring bin's packing then carries an rms voxel error
+of 5e-4 to 9e-4 (max 2e-3; 1.7e-3 rms over a 40 mm slice, where fewer spheres share a bin), about
+0.2 % of a packing of 0.4 to 0.6: small beside the revolution-to-revolution spread one expects of a
+bin holding some 30 spheres (compare with ``packing_std`` of a real run). The ring's voxel work
+then costs 4 to 8 ms per frame of 20k to 27k particles (under 10 ms for the whole ring), about 30 %
+of parsing the frame as text plus the ring; at 0.1 r it costs 30 to 75 ms, three to four times the
+parsing, for a 2x to 4x smaller error (``bench/bench_voxel.py``, best of 25 on a shared 2-core
+machine).
 """
 
 from __future__ import annotations
@@ -54,6 +71,8 @@ import numpy as np
 from drumlig.errors import AnalysisError, ConfigError
 
 __all__ = [
+    "DEFAULT_EDGE_SUBSAMPLES",
+    "DEFAULT_EDGE_SUBSAMPLES_3D",
     "DEFAULT_VOXEL_FRACTION",
     "BoxBins",
     "annular_sector_volume",
@@ -71,8 +90,12 @@ _CHUNK_ELEMENTS = 1 << 22
 _BITMAP_LIMIT = 1 << 26
 # Estimated solid voxels handled in one slab (bounds the memory of the collected keys).
 _SLAB_VOXELS = 1 << 23
-#: Sub-points per axis used to share a prism column that straddles a bin edge between the bins.
+#: Sub-points per axis sharing a prism column that straddles a bin edge between the bins (2D).
 DEFAULT_EDGE_SUBSAMPLES = 8
+#: Sub-points per axis sharing a voxel that straddles a bin edge, general path (3D: 64 points).
+DEFAULT_EDGE_SUBSAMPLES_3D = 4
+# Voxels in one slab on the general path (its corner lattice holds an int32 bin per corner).
+_GENERAL_SLAB_LIMIT = 1 << 21
 # A single sphere's cube may not exceed this many voxels (radius / h about 128).
 _MAX_CUBE = 1 << 24
 
@@ -156,11 +179,13 @@ def voxel_counts_in_bins(
     *,
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
-    edge_subsamples: int = DEFAULT_EDGE_SUBSAMPLES,
+    edge_subsamples: int | None = None,
 ) -> np.ndarray:
-    """Number of unique solid voxels in each bin, shape ``(n_bins,)`` int64.
+    """Number of unique solid voxels in each bin, shape ``(n_bins,)`` float.
 
     Same arguments as :func:`sphere_volume_in_bins`, which multiplies this by ``voxel_size**3``.
+    Whole numbers on the general path; on the prism path a voxel in an end layer or in a column
+    straddling a bin edge counts fractionally.
     """
     c, r = _check_spheres(centres, radii)
     h = float(voxel_size)
@@ -170,7 +195,10 @@ def voxel_counts_in_bins(
     if n_bins < 1:
         raise ConfigError(f"n_bins must be >= 1, got {n_bins}")
     o = np.asarray(origin, dtype=float).reshape(3)
-    s_sub = int(edge_subsamples)
+    if edge_subsamples is None:
+        s_sub = DEFAULT_EDGE_SUBSAMPLES if prism_z_range is not None else DEFAULT_EDGE_SUBSAMPLES_3D
+    else:
+        s_sub = int(edge_subsamples)
     if s_sub < 1:
         raise ConfigError(f"edge_subsamples must be >= 1, got {edge_subsamples!r}")
     counts = np.zeros(n_bins, dtype=np.float64)
@@ -218,7 +246,8 @@ def voxel_counts_in_bins(
 
     # Slabs along x bound both the bitmap and the list of keys.
     est_voxels = float(np.sum(4.0 / 3.0 * np.pi * rr**3))
-    n_slabs = max(1, math.ceil(est_voxels / _SLAB_VOXELS), math.ceil(nx * ny * nz / _BITMAP_LIMIT))
+    box_limit = _BITMAP_LIMIT if prism_z_range is not None else _GENERAL_SLAB_LIMIT
+    n_slabs = max(1, math.ceil(est_voxels / _SLAB_VOXELS), math.ceil(nx * ny * nz / box_limit))
     n_slabs = min(n_slabs, nx)
     edges = gmin[0] + np.round(np.linspace(0, nx, n_slabs + 1)).astype(np.int64)
 
@@ -234,16 +263,7 @@ def voxel_counts_in_bins(
         dims = (int(b - a), ny, nz)
         bitmap = _solid_bitmap(slo, shi, rel[sel], rr[sel], base, dims)
         if prism_z_range is None:
-            uk = np.flatnonzero(bitmap)
-            if uk.size == 0:
-                continue
-            ix, rem = np.divmod(uk, ny * nz)
-            iy, iz = np.divmod(rem, nz)
-            idx = np.stack([ix, iy, iz], axis=1) + base
-            pts = o + (idx + 0.5) * h
-            bins = _call_binner(bin_of_point, pts, n_bins)
-            ok = bins >= 0
-            counts += np.bincount(bins[ok], minlength=n_bins)
+            counts += _general_voxels(bin_of_point, n_bins, bitmap, dims, base, o, h, s_sub)
         else:
             grid = bitmap.reshape(dims[0] * ny, nz)
             col_counts = grid.sum(axis=1, dtype=np.int64).astype(float)
@@ -278,7 +298,7 @@ def sphere_volume_in_bins(
     *,
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
-    edge_subsamples: int = DEFAULT_EDGE_SUBSAMPLES,
+    edge_subsamples: int | None = None,
 ) -> np.ndarray:
     """Solid volume (m^3) of the union of spheres inside each bin, counted on voxels.
 
@@ -294,16 +314,21 @@ def sphere_volume_in_bins(
     n_bins : int
         Number of bins.
     voxel_size : float
-        Voxel edge ``h`` (m). The accuracy knob: report it beside the result. A good default is
-        :func:`default_voxel_size` (``0.2`` times the mean radius: rms error 0.9 % on one
-        sphere, 3e-4 on the packing of a ring bin; see the module docstring).
+        Voxel edge ``h`` (m). The accuracy knob: report it beside the result. The default of the
+        fields is :func:`default_voxel_size`, 0.2 times the mean radius: rms error 1.1 % on one
+        sphere placed at random, below 1e-3 on the packing of a ring bin (module docstring).
     origin : 3 floats
         Anchor of the global voxel lattice (voxel corners at ``origin + integer * h``).
     prism_z_range : (zlo, zhi), optional
         Declare that the bins are prisms along z: ``bin_of_point`` does not depend on z inside
-        ``[zlo, zhi)`` and every point outside it is in no bin. The function is then called once
-        per (x, y) voxel column (at ``z = (zlo + zhi) / 2``) instead of once per voxel, and voxels
-        whose centres fall outside ``[zlo, zhi)`` are dropped. Same voxels, same result, less work.
+        ``[zlo, zhi)`` and every point outside it is in no bin. ``bin_of_point`` is then called
+        per (x, y) voxel column (at ``z = (zlo + zhi) / 2``) instead of per voxel, and the end
+        layers count by the fraction of their thickness inside ``[zlo, zhi)`` (module
+        docstring). Same answer to within the sharing's resolution, much less work.
+    edge_subsamples : int, optional
+        Sub-points per axis sharing a voxel (general path, default 4) or a column (prism path,
+        default 8) that straddles a bin edge. 1: no sharing, the voxel or column goes to the bin
+        of its centre (the plain voxel count of the paper).
 
     Returns
     -------
@@ -333,6 +358,62 @@ def _call_binner(bin_of_point, pts: np.ndarray, n_bins: int) -> np.ndarray:
     if bins.size and (bins.min() < -1 or bins.max() >= n_bins):
         raise AnalysisError(f"bin_of_point returned indices outside [-1, {n_bins})")
     return bins
+
+
+def _general_voxels(bin_of_point, n_bins, bitmap, dims, base, o, h, s_sub) -> np.ndarray:
+    """Voxel counts per bin from a slab's solid-voxel bitmap, for bins of any shape.
+
+    A voxel whose eight corners fall in one bin goes to that bin whole; a voxel straddling an edge
+    is shared among bins by ``s_sub**3`` sub-points (``s_sub = 1``: the bin of its centre).
+    """
+    out = np.zeros(n_bins)
+    nx, ny, nz = dims
+    uk = np.flatnonzero(bitmap)
+    if uk.size == 0:
+        return out
+    ix, rem = np.divmod(uk, ny * nz)
+    iy, iz = np.divmod(rem, nz)
+    if s_sub == 1:
+        pts = o + (np.stack([ix, iy, iz], axis=1) + base + 0.5) * h
+        b = _call_binner(bin_of_point, pts, n_bins)
+        ok = b >= 0
+        out += np.bincount(b[ok], minlength=n_bins)
+        return out
+    # Corner lattice of the slab: mark the corners of solid voxels, evaluate each once.
+    cy, cz = ny + 1, nz + 1
+    mark = np.zeros((nx + 1) * cy * cz, dtype=bool)
+    offsets = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    ckeys = [((ix + a) * cy + (iy + b)) * cz + (iz + c) for a, b, c in offsets]
+    for k in ckeys:
+        mark[k] = True
+    uc = np.flatnonzero(mark)
+    del mark
+    ux, urem = np.divmod(uc, cy * cz)
+    uy, uz = np.divmod(urem, cz)
+    cpts = o + (np.stack([ux, uy, uz], axis=1) + base) * h
+    cbin = np.full((nx + 1) * cy * cz, -1, dtype=np.int32)
+    cbin[uc] = _call_binner(bin_of_point, cpts, n_bins)
+    first = cbin[ckeys[0]]
+    pure = np.ones(uk.size, dtype=bool)
+    for k in ckeys[1:]:
+        pure &= cbin[k] == first
+    del cbin
+    ok = pure & (first >= 0)
+    out += np.bincount(first[ok], minlength=n_bins)
+    mixed = np.flatnonzero(~pure)
+    if mixed.size:
+        f = (np.arange(s_sub) + 0.5) / s_sub
+        sub = np.stack([a.ravel() for a in np.meshgrid(f, f, f, indexing="ij")], axis=1)
+        ns = len(sub)
+        per = max(1, _CHUNK_ELEMENTS // (4 * ns))
+        for m0 in range(0, mixed.size, per):
+            mm = mixed[m0 : m0 + per]
+            corner = np.stack([ix[mm], iy[mm], iz[mm]], axis=1) + base
+            pts = o + ((corner[:, None, :] + sub[None, :, :]) * h).reshape(-1, 3)
+            b = _call_binner(bin_of_point, pts, n_bins)
+            ok = b >= 0
+            out += np.bincount(b[ok], minlength=n_bins) / ns
+    return out
 
 
 def _prism_columns(bin_of_point, n_bins, ix, iy, col_counts, o, h, z_mid, s_sub) -> np.ndarray:

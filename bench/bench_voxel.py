@@ -1,0 +1,174 @@
+"""Benchmark of RingField.compute with and without the voxel packing.
+
+Scene: 20,000 spheres of radius 4 mm +-10 % in a drum of radius Rd = 0.2 m and length 0.16 m, a
+dense random bed (jittered FCC, a = 2.1 sqrt(2) r, randomly shifted) filling the lower half of the
+drum around a pipe of radius Rp = 0.02 m; the ring is one diameter (8 mm) wide over the whole
+length, 20 bins. A second scene buries the pipe (bed surface at y = +0.05 m, about 28,000 spheres),
+the worst case for the ring (the whole ring is full).
+
+For each voxel size the table gives the time per frame of ``RingField.compute`` (best of the
+repeats: the machine may be shared), particles of the frame handled per second, the share of that
+time spent on the packing (time with packing minus time without, over time with packing), the
+same voxel time over the cost of reading plus the ring, and the rms / max error of the bin
+packing against a reference that integrates the exact union of the spheres' z-chords on a fine
+polar grid aligned with the bins. As a yardstick for "dominated by reading", the cost of parsing the
+same frame as a LIGGGHTS text dump (11 columns) with pandas is printed too.
+
+Run: ``python bench/bench_voxel.py [--repeat N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drumlig.fields.ring import RingField  # noqa: E402
+
+RD, RP, LENGTH, R_MEAN = 0.2, 0.02, 0.16, 0.004
+WIDTH = 2 * R_MEAN
+
+
+def make_bed(n: int | None, y_top: float, seed: int = 1):
+    """Jittered, randomly shifted FCC bed below ``y_top``; ``n`` spheres picked at random (None: all)."""
+    rng = np.random.default_rng(seed)
+    a = 2.1 * np.sqrt(2) * R_MEAN
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    m = int(RD / a) + 2
+    nz = int(LENGTH / a) + 2
+    g = np.stack(
+        np.meshgrid(np.arange(-m, m + 1), np.arange(-m, m + 1), np.arange(-1, nz), indexing="ij"), -1
+    ).reshape(-1, 3) * a
+    p = (g[:, None, :] + basis[None]).reshape(-1, 3) + rng.uniform(0, a, 3)
+    p += rng.uniform(-0.3e-3, 0.3e-3, p.shape)
+    rho = np.hypot(p[:, 0], p[:, 1])
+    ok = (
+        (rho < RD - 1.1 * R_MEAN)
+        & (rho > RP + R_MEAN)
+        & (p[:, 1] < y_top)
+        & (p[:, 2] > 1.1 * R_MEAN)
+        & (p[:, 2] < LENGTH - 1.1 * R_MEAN)
+    )
+    p = p[ok]
+    if n is not None:
+        if len(p) < n:
+            raise SystemExit(f"bed holds only {len(p)} spheres, {n} asked")
+        p = p[rng.choice(len(p), n, replace=False)]
+    rad = R_MEAN * rng.uniform(0.9, 1.1, len(p))
+    vel = rng.normal(0.0, 0.1, p.shape)
+    return p, vel, rad
+
+
+def reference_packing(p, rad, n_bins=20, nr=120, nt=120):
+    """Bin packing from the exact union of z-chords, midpoint rule on a polar grid of the bins."""
+    from scipy.spatial import cKDTree
+
+    zlo, zhi = 0.0, LENGTH
+    tree = cKDTree(p[:, :2])
+    rmax = rad.max()
+    dr = WIDTH / nr
+    rr = RP + (np.arange(nr) + 0.5) * dr
+    dth = np.deg2rad(360 / n_bins)
+    out = np.zeros(n_bins)
+    for k in range(n_bins):
+        dt = dth / nt
+        tt = k * dth + (np.arange(nt) + 0.5) * dt
+        R, T = (a.ravel() for a in np.meshgrid(rr, tt, indexing="ij"))
+        q = np.stack([R * np.cos(T), R * np.sin(T)], 1)
+        lists = tree.query_ball_point(q, rmax)
+        pi = np.repeat(np.arange(len(q)), [len(x) for x in lists])
+        if pi.size == 0:
+            continue
+        si = np.concatenate([np.asarray(x, dtype=int) for x in lists])
+        h2 = rad[si] ** 2 - ((p[si, :2] - q[pi]) ** 2).sum(1)
+        keep = h2 > 0
+        pi, si, hl = pi[keep], si[keep], np.sqrt(h2[keep])
+        lo = np.clip(p[si, 2] - hl, zlo, zhi)
+        hi = np.clip(p[si, 2] + hl, zlo, zhi)
+        o = np.lexsort((lo, pi))
+        pi, lo, hi = pi[o], lo[o], hi[o]
+        off = pi * (4 * (zhi - zlo) + 1.0)  # separate the points on one axis
+        A, B = lo + off, hi + off
+        prev = np.concatenate([[-np.inf], np.maximum.accumulate(B)[:-1]])
+        length = np.clip(B - np.maximum(A, prev), 0, None)
+        chord = np.bincount(pi, weights=length, minlength=len(q))
+        out[k] = (chord * R * dr * dt).sum()
+    vol = dth / 2 * ((RP + WIDTH) ** 2 - RP**2) * (zhi - zlo)
+    return out / vol
+
+
+def time_compute(rf: RingField, p, v, rad, repeat: int) -> float:
+    """Best of ``repeat`` timings (s): the machine may be shared, the minimum is the cost."""
+    rf.compute(p, v, rad)  # warm-up
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        rf.compute(p, v, rad)
+        ts.append(time.perf_counter() - t0)
+    return float(np.min(ts))
+
+
+def time_text_read(p, v, rad, repeat: int) -> float:
+    import pandas as pd
+
+    n = len(p)
+    cols = np.column_stack([np.arange(1, n + 1), np.ones(n), p, v, rad, np.zeros((n, 2))])
+    buf = io.StringIO()
+    np.savetxt(buf, cols, fmt=["%d", "%d"] + ["%.9g"] * 9)
+    text = buf.getvalue()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        pd.read_csv(io.StringIO(text), sep=" ", header=None).to_numpy(dtype=float)
+        ts.append(time.perf_counter() - t0)
+    return float(np.min(ts))
+
+
+def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0.1)):
+    p, v, rad = make_bed(n, y_top)
+    ref = reference_packing(p, rad)
+    base = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=np.sqrt(2 * 9.81 * RD), packing=False)
+    t0 = time_compute(base, p, v, rad, repeat)
+    t_read = time_text_read(p, v, rad, max(3, repeat // 4))
+    n_ring = int(base.count.sum())
+    print(f"\n## {label}: {len(p)} spheres, {n_ring} centres in the ring; "
+          f"text-dump parse of the frame (pandas): {t_read * 1e3:.1f} ms")
+    print("| voxel h | h / r | ms per frame | particles / s | voxel share of ring | "
+          "voxel share of read + ring | packing rms err | max err |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| none | - | {t0 * 1e3:.2f} | {len(p) / t0:.3g} | 0 | 0 | - | - |")
+    for f in fractions:
+        h = f * R_MEAN
+        rf = RingField(RP, WIDTH, (0.0, LENGTH), voxel_size=h, speed_scale=np.sqrt(2 * 9.81 * RD))
+        t = time_compute(rf, p, v, rad, repeat)
+        err = rf.packing - ref
+        print(
+            f"| {h * 1e3:.2f} mm | {f:.2f} | {t * 1e3:.2f} | {len(p) / t:.3g} | "
+            f"{max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
+            f"{np.sqrt(np.mean(err**2)):.1e} | {np.abs(err).max():.1e} |"
+        )
+    auto = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=np.sqrt(2 * 9.81 * RD))
+    t = time_compute(auto, p, v, rad, repeat)
+    print(f"| default ({auto.params['voxel_size'] * 1e3:.2f} mm) | "
+          f"{auto.params['voxel_size'] / rad.mean():.2f} | {t * 1e3:.2f} | {len(p) / t:.3g} | "
+          f"{max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
+          f"{np.sqrt(np.mean((auto.packing - ref) ** 2)):.1e} | "
+          f"{np.abs(auto.packing - ref).max():.1e} |")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=15)
+    args = ap.parse_args(argv)
+    bench_scene("bed in the lower half (pipe half immersed)", 20000, 0.0, args.repeat)
+    bench_scene("pipe buried (bed surface at y = +0.05 m)", None, 0.05, args.repeat)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,427 @@
+"""Binned (x, y) map of the whole drum cross-section, averaged over frames; angle of repose.
+
+Frame and angles follow ``SCIENCE.md``: drum axis z, gravity -y, the drum turns counter-clockwise
+seen from +z, so the bed is lifted on the +x side.
+
+The grid is square, ``cell_size`` wide, centred on the drum axis and covering ``[-Rd, Rd]^2``
+(``ceil(2 Rd / cell_size)`` cells per axis, so it may overhang the drum by less than a cell).
+Particles whose centres lie in ``[zlo, zhi)`` are binned by centre for ``count``, ``vx``, ``vy``
+and ``speed`` (mean |v|). The solid fraction of a cell is the solid volume in the cell's prism
+``cell x cell x [zlo, zhi)`` over that prism's geometric volume, so cells cut by the drum wall or
+the pipe read low by the part of them that cannot hold grains. Two ways to count the solid:
+
+* ``solid="column"`` (default, fast): a per-particle volume-in-cell approximation. Each sphere
+  whose centre is in ``[zlo, zhi)`` spreads its exact volume over the cells under it, in
+  proportion to its chord length ``2 sqrt(r^2 - d^2)`` sampled on a fixed ``stencil x stencil``
+  grid over its projected disc. Exact per sphere in total; its split between cells is a quadrature
+  (stencil 6: a few 1e-3 of a sphere's volume). Spheres crossing ``zlo``/``zhi`` are counted
+  whole on the side of their centre (unbiased for a uniform bed; exact when the range is the drum
+  length, where no sphere crosses the end plates).
+* ``solid="voxel"``: the voxel count of :func:`drumlig.fields.voxel.sphere_volume_in_bins`
+  (overlaps de-duplicated, cut at ``zlo``/``zhi`` exactly); about 20x slower.
+
+Averaging over frames: ``count`` and ``solid_fraction`` are means per frame; ``vx``, ``vy``,
+``speed`` are count-weighted (mean over every particle-frame sample in the cell), NaN where no
+particle was ever seen.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from drumlig.errors import AnalysisError, ConfigError, NotComputedError
+from drumlig.fields.voxel import default_voxel_size, sphere_volume_in_bins
+
+__all__ = ["SectionField", "ReposeFit"]
+
+
+def _positive(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class ReposeFit:
+    """Dynamic angle of repose from a straight-line fit ``y = slope * x + intercept`` (m).
+
+    ``angle`` (degrees) is ``atan(slope)``: positive when the surface rises towards +x (the lifted
+    side). ``residual`` is the rms distance (m, along y) of the surface points from the line.
+    ``x``/``y_surface`` are the points fitted; ``bulk`` the bulk solid fraction and ``threshold``
+    the solid fraction at which the surface was placed.
+    """
+
+    angle: float
+    residual: float
+    slope: float
+    intercept: float
+    x: np.ndarray
+    y_surface: np.ndarray
+    bulk: float
+    threshold: float
+
+    @property
+    def n_columns(self) -> int:
+        return int(self.x.size)
+
+
+class SectionField:
+    """Time-averaged map of the drum cross-section: velocity, count and solid fraction per cell.
+
+    Parameters
+    ----------
+    drum_radius : float
+        Drum inner radius Rd (m).
+    cell_size : float
+        Edge of a square cell (m).
+    length_range : (zlo, zhi)
+        Axial slice averaged over (m), half-open.
+    t_start : float, optional
+        Frames with ``time < t_start`` are ignored by :meth:`accumulate` (None: keep all).
+    solid : {"column", "voxel"}
+        How the solid volume per cell is counted (module docstring).
+    voxel_size : float, optional
+        Voxel edge for ``solid="voxel"`` (None: 0.2 times the mean radius).
+    stencil : int
+        Sub-points per axis of a sphere's projected disc for ``solid="column"``.
+
+    Use ``prepare()``, ``accumulate(time, positions, velocities, radii)`` per frame,
+    ``conclude()``; or ``compute(positions, velocities, radii)`` for one frame.
+    """
+
+    def __init__(
+        self,
+        drum_radius: float,
+        cell_size: float,
+        length_range: tuple[float, float],
+        *,
+        t_start: float | None = None,
+        solid: str = "column",
+        voxel_size: float | None = None,
+        stencil: int = 6,
+    ):
+        self.drum_radius = _positive(drum_radius, "drum_radius")
+        self.cell_size = _positive(cell_size, "cell_size")
+        if self.cell_size > 2 * self.drum_radius:
+            raise ConfigError(f"cell_size {cell_size!r} exceeds the drum diameter")
+        try:
+            zlo, zhi = (float(v) for v in length_range)
+        except (TypeError, ValueError):
+            raise ConfigError(f"length_range must be (zlo, zhi), got {length_range!r}") from None
+        if not (math.isfinite(zlo) and math.isfinite(zhi) and zhi > zlo):
+            raise ConfigError(f"length_range needs finite zlo < zhi, got {length_range!r}")
+        self.length_range = (zlo, zhi)
+        self.t_start = None if t_start is None else float(t_start)
+        if solid not in ("column", "voxel"):
+            raise ConfigError(f"solid must be 'column' or 'voxel', got {solid!r}")
+        self.solid = solid
+        self.voxel_size = None if voxel_size is None else _positive(voxel_size, "voxel_size")
+        if isinstance(stencil, bool) or int(stencil) != stencil or int(stencil) < 1:
+            raise ConfigError(f"stencil must be a positive integer, got {stencil!r}")
+        self.stencil = int(stencil)
+        self.n_cells = int(math.ceil(2 * self.drum_radius / self.cell_size - 1e-9))
+        self._half = 0.5 * self.n_cells * self.cell_size
+        self._voxel_used = self.voxel_size
+        self._stencil_pts, self._stencil_w = _disc_stencil(self.stencil)
+        self._acc = None
+        self._res = None
+        self.n_ignored = 0
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def edges(self) -> np.ndarray:
+        """Cell edges (m) along x and along y, shape ``(n_cells + 1,)``."""
+        return -self._half + self.cell_size * np.arange(self.n_cells + 1)
+
+    @property
+    def centres(self) -> np.ndarray:
+        """Cell centres (m) along x and along y, shape ``(n_cells,)``."""
+        e = self.edges
+        return 0.5 * (e[:-1] + e[1:])
+
+    @property
+    def cell_volume(self) -> float:
+        zlo, zhi = self.length_range
+        return self.cell_size**2 * (zhi - zlo)
+
+    @property
+    def params(self) -> dict:
+        return {
+            "drum_radius": self.drum_radius,
+            "cell_size": self.cell_size,
+            "length_range": self.length_range,
+            "n_cells": self.n_cells,
+            "t_start": self.t_start,
+            "solid": self.solid,
+            "voxel_size": self._voxel_used if self.solid == "voxel" else None,
+            "stencil": self.stencil if self.solid == "column" else None,
+        }
+
+    def cell_of_point(self, points) -> np.ndarray:
+        """Flat cell index ``ix * n_cells + iy`` of each point (M, 3) by (x, y); -1 off the grid.
+
+        The z coordinate is not looked at (the voxel path passes the axial range separately).
+        """
+        p = np.asarray(points, dtype=float)
+        return self._cell_xy(p[:, 0], p[:, 1])
+
+    def _cell_xy(self, x, y) -> np.ndarray:
+        n = self.n_cells
+        fx = np.floor((x + self._half) * (1.0 / self.cell_size))
+        fy = np.floor((y + self._half) * (1.0 / self.cell_size))
+        ok = (fx >= 0) & (fx < n) & (fy >= 0) & (fy < n)
+        return np.where(ok, fx * n + fy, -1).astype(np.int64)
+
+    # ------------------------------------------------------------------ accumulation
+    def prepare(self) -> "SectionField":
+        m = self.n_cells * self.n_cells
+        self._acc = {
+            "n_frames": 0,
+            "count": np.zeros(m),
+            "vx": np.zeros(m),
+            "vy": np.zeros(m),
+            "speed": np.zeros(m),
+            "solid": np.zeros(m),
+        }
+        self._res = None
+        self.n_ignored = 0
+        return self
+
+    def accumulate(self, time, positions, velocities, radii) -> "SectionField":
+        """Add one frame (``time`` in s, or None to always keep it)."""
+        if self._acc is None:
+            self.prepare()
+        if time is not None and self.t_start is not None and float(time) < self.t_start:
+            self.n_ignored += 1
+            return self
+        pos = np.asarray(positions, dtype=float)
+        vel = np.asarray(velocities, dtype=float)
+        if pos.ndim != 2 or pos.shape[1] != 3 or vel.shape != pos.shape:
+            raise AnalysisError(
+                f"positions and velocities must both have shape (N, 3), got {pos.shape}, {vel.shape}"
+            )
+        rad = np.asarray(radii, dtype=float)
+        if rad.ndim == 0:
+            rad = np.full(len(pos), float(rad))
+        if rad.shape != (len(pos),):
+            raise AnalysisError(f"radii must have shape ({len(pos)},), got {rad.shape}")
+        m = self.n_cells * self.n_cells
+        zlo, zhi = self.length_range
+        inz = (pos[:, 2] >= zlo) & (pos[:, 2] < zhi)
+        cell = self.cell_of_point(pos)
+        sel = inz & (cell >= 0)
+        c = cell[sel]
+        v = vel[sel]
+        acc = self._acc
+        acc["n_frames"] += 1
+        acc["count"] += np.bincount(c, minlength=m)
+        acc["vx"] += np.bincount(c, weights=v[:, 0], minlength=m)
+        acc["vy"] += np.bincount(c, weights=v[:, 1], minlength=m)
+        acc["speed"] += np.bincount(c, weights=np.sqrt(np.einsum("ij,ij->i", v, v)), minlength=m)
+        acc["solid"] += self._solid_volume(pos, rad, inz) / self.cell_volume
+        self._res = None
+        return self
+
+    def _solid_volume(self, pos, rad, inz) -> np.ndarray:
+        m = self.n_cells * self.n_cells
+        if self.solid == "column":
+            p, r = pos[inz], rad[inz]
+            if len(r) == 0:
+                return np.zeros(m)
+            x = (p[:, 0:1] + r[:, None] * self._stencil_pts[None, :, 0]).ravel()
+            y = (p[:, 1:2] + r[:, None] * self._stencil_pts[None, :, 1]).ravel()
+            w = ((4.0 / 3.0 * np.pi * r**3)[:, None] * self._stencil_w[None, :]).ravel()
+            cell = self._cell_xy(x, y)
+            ok = cell >= 0
+            return np.bincount(cell[ok], weights=w[ok], minlength=m)
+        zlo, zhi = self.length_range
+        reach = (pos[:, 2] + rad > zlo) & (pos[:, 2] - rad < zhi) & (rad > 0)
+        if not np.any(reach):
+            return np.zeros(m)
+        h = self.voxel_size if self.voxel_size is not None else default_voxel_size(rad)
+        self._voxel_used = h
+        return sphere_volume_in_bins(
+            pos[reach], rad[reach], self.cell_of_point, m, h, prism_z_range=self.length_range
+        )
+
+    def conclude(self) -> "SectionField":
+        """Turn the sums into averages. Raises AnalysisError if no frame was accumulated."""
+        if self._acc is None or self._acc["n_frames"] == 0:
+            raise AnalysisError(f"no frame was accumulated ({self.n_ignored} ignored before t_start)")
+        a = self._acc
+        n = self.n_cells
+        nf = a["n_frames"]
+        cnt = a["count"]
+
+        def cw(s):
+            out = np.full(s.shape, np.nan)
+            np.divide(s, cnt, out=out, where=cnt > 0)
+            return out.reshape(n, n)
+
+        self._res = {
+            "n_frames": nf,
+            "count": (cnt / nf).reshape(n, n),
+            "vx": cw(a["vx"]),
+            "vy": cw(a["vy"]),
+            "speed": cw(a["speed"]),
+            "solid_fraction": (a["solid"] / nf).reshape(n, n),
+        }
+        return self
+
+    def compute(self, positions, velocities, radii) -> "SectionField":
+        """One frame: prepare, accumulate, conclude."""
+        return self.prepare().accumulate(None, positions, velocities, radii).conclude()
+
+    def accumulate_frame(self, time, frame, radius_column: str = "radius") -> "SectionField":
+        """Convenience: :meth:`accumulate` from a dump frame (duck-typed)."""
+        return self.accumulate(time, frame.xyz(), frame.velocity(), frame[radius_column])
+
+    # ------------------------------------------------------------------ results
+    def _get(self, name):
+        if self._res is None:
+            raise NotComputedError(f"SectionField.{name} is not available before conclude()")
+        return self._res[name]
+
+    @property
+    def n_frames(self) -> int:
+        return self._get("n_frames")
+
+    @property
+    def count(self) -> np.ndarray:
+        """Mean number of particle centres per cell and frame, shape ``(n, n)`` indexed [ix, iy]."""
+        return self._get("count")
+
+    @property
+    def vx(self) -> np.ndarray:
+        return self._get("vx")
+
+    @property
+    def vy(self) -> np.ndarray:
+        return self._get("vy")
+
+    @property
+    def speed(self) -> np.ndarray:
+        return self._get("speed")
+
+    @property
+    def solid_fraction(self) -> np.ndarray:
+        return self._get("solid_fraction")
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per cell: x, y (cell centre, m), vx, vy, speed, count, solid_fraction."""
+        cx = self.centres
+        X, Y = np.meshgrid(cx, cx, indexing="ij")
+        return pd.DataFrame(
+            {
+                "x": X.ravel(),
+                "y": Y.ravel(),
+                "vx": self.vx.ravel(),
+                "vy": self.vy.ravel(),
+                "speed": self.speed.ravel(),
+                "count": self.count.ravel(),
+                "solid_fraction": self.solid_fraction.ravel(),
+            }
+        )
+
+    # ------------------------------------------------------------------ free surface
+    def angle_of_repose(
+        self,
+        pipe_radius: float | None = None,
+        *,
+        threshold: float = 0.5,
+        x_fraction: float = 0.6,
+        bulk: float | None = None,
+        min_columns: int = 3,
+    ) -> ReposeFit:
+        """Dynamic angle of repose of the free surface from the averaged solid-fraction map.
+
+        For each x column with ``|x| < x_fraction * Rd`` (and, given ``pipe_radius``, outside the
+        pipe's shadow ``|x| < pipe_radius + cell_size / 2``), the surface is the height at which the
+        solid fraction, read downwards from the top, first reaches ``threshold * bulk``: linear
+        interpolation between the centre of the topmost cell at or above that level and the cell
+        above it. A line fitted to these heights gives the angle (degrees, positive when the
+        surface rises towards +x) and the rms residual (m).
+
+        ``bulk`` defaults to the 75th percentile of the solid fraction of the cells that lie wholly
+        inside the drum (and wholly outside the pipe, given ``pipe_radius``) and hold solid.
+        Columns whose topmost dense cell is the top row of the grid, or with no dense cell, are
+        skipped. Raises AnalysisError if fewer than ``min_columns`` columns remain.
+        """
+        sf = self.solid_fraction
+        if not 0 < threshold < 1:
+            raise ConfigError(f"threshold must be in (0, 1), got {threshold!r}")
+        if not 0 < x_fraction <= 1:
+            raise ConfigError(f"x_fraction must be in (0, 1], got {x_fraction!r}")
+        rp = None if pipe_radius is None else _positive(pipe_radius, "pipe_radius")
+        c = self.centres
+        half = 0.5 * self.cell_size
+        X, Y = np.meshgrid(c, c, indexing="ij")
+        far = np.hypot(np.abs(X) + half, np.abs(Y) + half)  # farthest corner from the axis
+        inside = far <= self.drum_radius
+        if rp is not None:
+            near = np.hypot(np.maximum(np.abs(X) - half, 0), np.maximum(np.abs(Y) - half, 0))
+            inside &= near >= rp
+        if bulk is None:
+            vals = sf[inside & (sf > 0)]
+            if vals.size == 0:
+                raise AnalysisError("no solid inside the drum: cannot find the bulk solid fraction")
+            bulk = float(np.percentile(vals, 75))
+        else:
+            bulk = _positive(bulk, "bulk")
+        level = threshold * bulk
+        cols = np.abs(c) < x_fraction * self.drum_radius
+        if rp is not None:
+            cols &= np.abs(c) >= rp + half
+        xs, ys = [], []
+        for i in np.flatnonzero(cols):
+            prof = sf[i]
+            dense = np.flatnonzero(prof >= level)
+            if dense.size == 0:
+                continue
+            j = int(dense[-1])
+            if j + 1 >= self.n_cells:
+                continue
+            s0, s1 = prof[j], prof[j + 1]
+            ys.append(c[j] + (s0 - level) / (s0 - s1) * self.cell_size)
+            xs.append(c[i])
+        xs, ys = np.asarray(xs), np.asarray(ys)
+        if xs.size < max(2, int(min_columns)):
+            raise AnalysisError(
+                f"only {xs.size} columns show a free surface (need {max(2, int(min_columns))})"
+            )
+        slope, intercept = np.polyfit(xs, ys, 1)
+        resid = ys - (slope * xs + intercept)
+        return ReposeFit(
+            angle=float(np.degrees(np.arctan(slope))),
+            residual=float(np.sqrt(np.mean(resid**2))),
+            slope=float(slope),
+            intercept=float(intercept),
+            x=xs,
+            y_surface=ys,
+            bulk=bulk,
+            threshold=level,
+        )
+
+
+def _disc_stencil(s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-points (in units of the radius) over a unit disc and weights summing to 1.
+
+    Midpoints of an ``s x s`` grid over ``[-1, 1]^2``; the weight of a point is the chord
+    ``2 sqrt(1 - u^2 - v^2)`` of the unit sphere above it (points outside the disc dropped).
+    """
+    f = (np.arange(s) + 0.5) / s * 2.0 - 1.0
+    u, v = (a.ravel() for a in np.meshgrid(f, f, indexing="ij"))
+    d2 = u * u + v * v
+    keep = d2 < 1.0
+    if not np.any(keep):  # s == 1: the centre
+        return np.zeros((1, 2)), np.ones(1)
+    w = 2.0 * np.sqrt(1.0 - d2[keep])
+    return np.stack([u[keep], v[keep]], axis=1), w / w.sum()

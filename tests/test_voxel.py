@@ -1,0 +1,365 @@
+"""Voxel solid volume: exact geometric cases, lattices, fast path == general path.
+
+Measured error tables (numbers quoted in drumlig/fields/voxel.py):
+
+One sphere placed at random (200 placements), relative error of its voxel volume:
+    h/r   0.40     0.20     0.10     0.05
+    rms   3.8e-2   1.1e-2   2.6e-3   6.1e-4
+    max   1.5e-1   4.5e-2   6.6e-3   1.8e-3
+    mean  +1.0e-3  -6.9e-4  +7.5e-5  -2.9e-5   (unbiased: mean << rms)
+
+Touching lattices in a box, prism path (box as a z prism), 8 random shifts of the lattice
+relative to the voxels, relative error of the packing (test_lattice_packing_converges):
+    h/r        0.40     0.20     0.10     0.05
+    SC  rms    6.3e-2   1.0e-2   3.4e-3   8.3e-4     (pi/6)
+    FCC rms    1.2e-2   5.0e-3   2.0e-3   2.2e-4     (pi/(3 sqrt 2))
+Same with the general path: SC identical (box faces on voxel faces). FCC (faces between voxel
+faces): 2.7e-2, 5.6e-3, 4.3e-3 with straddling voxels shared on 4x4x4 sub-points, and
+3.2e-2, 3.0e-2, 2.3e-2 with voxel centres only (edge_subsamples=1): the staircase outline of the
+box is off by a fixed volume that no averaging removes.
+Lattice aligned with the voxels (no shift), SC: -1.4e-1, +5.4e-2, +8.4e-3, +1.2e-3.
+
+Ring bins on a dense bed (test_ring_packing_matches_exact_reference_on_a_dense_bed, 40 mm long),
+rms / max absolute packing error at the default h = 0.2 r: 1.7e-3 / 3.9e-3 with the columns
+straddling bin edges shared on 8x8 sub-points, 5.6e-3 / 9.5e-3 without (edge_subsamples=1).
+h = 0.4 r: 8.6e-3 / 1.9e-2; h = 0.1 r: 3.1e-4 / 6.2e-4. Reference self-consistency 5e-5.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drumlig.errors import AnalysisError, ConfigError
+from drumlig.fields import voxel as vx
+from drumlig.fields.ring import RingField
+from drumlig.fields.voxel import (
+    DEFAULT_VOXEL_FRACTION,
+    BoxBins,
+    annular_sector_volume,
+    default_voxel_size,
+    sphere_volume_in_bins,
+    voxel_counts_in_bins,
+)
+
+SPHERE = 4.0 / 3.0 * math.pi
+
+
+def one_bin(points):
+    return np.zeros(len(points), dtype=np.int64)
+
+
+def cap(r, h):
+    """Volume of a spherical cap of height h on a sphere of radius r."""
+    return math.pi * h * h * (3 * r - h) / 3
+
+
+# ---------------------------------------------------------------------------- single spheres
+def test_sphere_inside_one_bin_close_to_exact_volume():
+    rng = np.random.default_rng(3)
+    r = 0.004
+    errs = []
+    for _ in range(50):
+        c = rng.uniform(-0.05, 0.05, (1, 3))
+        v = sphere_volume_in_bins(c, [r], one_bin, 1, 0.1 * r)[0]
+        errs.append(v / (SPHERE * r**3) - 1)
+    errs = np.asarray(errs)
+    assert np.max(np.abs(errs)) < 1e-2  # measured max 6.6e-3 at h = 0.1 r
+    assert abs(errs.mean()) < 2e-3
+
+
+def test_voxel_count_is_unbiased_at_default_size():
+    rng = np.random.default_rng(11)
+    r = 1.0
+    errs = [
+        sphere_volume_in_bins(rng.uniform(0, 10, (1, 3)), [r], one_bin, 1, DEFAULT_VOXEL_FRACTION)[0]
+        / SPHERE
+        - 1
+        for _ in range(300)
+    ]
+    errs = np.asarray(errs)
+    assert abs(errs.mean()) < 3e-3  # rms 1.1e-2 per sphere, mean of 300: sigma 6e-4
+    assert 0.003 < np.sqrt(np.mean(errs**2)) < 0.02
+
+
+def test_sphere_cut_by_angular_edge_through_centre_is_halved():
+    rp, w = 0.02, 0.02
+    ring = RingField(rp, w, (-0.05, 0.05), speed_scale=1.0)
+    r = 0.004
+    t = math.radians(18.0)  # the edge between bins 0 and 1
+    rho = rp + w / 2
+    c = np.array([[rho * math.cos(t), rho * math.sin(t), 0.00123]])
+    v = sphere_volume_in_bins(c, [r], ring.bin_of_point, 20, r / 10, prism_z_range=(-0.05, 0.05))
+    half = SPHERE * r**3 / 2
+    assert v[0] == pytest.approx(half, rel=1e-2)
+    assert v[1] == pytest.approx(half, rel=1e-2)
+    assert v[0] == pytest.approx(v[1], rel=1e-2)
+    assert np.all(v[2:] == 0.0)
+
+
+@pytest.mark.parametrize("d_over_r", [0.0, 0.3, 0.7])
+@pytest.mark.parametrize("prism", [False, True])
+def test_sphere_cut_by_plane_gives_cap(d_over_r, prism):
+    r = 1.0
+    c = np.array([[0.137, -0.211, 0.05]])
+    x_plane = c[0, 0] + d_over_r * r  # plane x = x_plane, at distance d from the centre
+    bins = BoxBins([x_plane - 2, -2, -2], [x_plane + 2, 2, 2], (2, 1, 1))  # bin 1: x >= x_plane
+    kw = {"prism_z_range": (-2.0, 2.0)} if prism else {}
+    v = sphere_volume_in_bins(c, [r], bins, 2, r / 20, **kw)
+    hcap = r - d_over_r * r
+    assert v[1] == pytest.approx(cap(r, hcap), rel=1e-2)
+    assert v[0] == pytest.approx(SPHERE - cap(r, hcap), rel=1e-2)
+
+
+def test_sphere_cut_by_ring_end_plane_gives_cap():
+    """The z range end (fractional end layer on the prism path) cuts like any plane."""
+    rp, w, r = 0.02, 0.012, 0.004
+    ring = RingField(rp, w, (0.0, 0.0501), voxel_size=r / 10, speed_scale=1.0)
+    rho = rp + w / 2
+    t = math.radians(45.0)
+    d = 0.4 * r
+    c = np.array([[rho * math.cos(t), rho * math.sin(t), 0.0501 - d]])  # plane z = 0.0501 above
+    ring.compute(c, np.zeros((1, 3)), [r])
+    solid = ring.solid_volume
+    expected = SPHERE * r**3 - cap(r, r - d)
+    assert solid[2] == pytest.approx(expected, rel=1e-2)
+    assert solid.sum() == pytest.approx(expected, rel=1e-2)
+
+
+def test_sphere_on_pipe_surface_loses_the_part_inside_the_pipe():
+    from scipy import integrate
+
+    rp, w, r = 0.02, 0.008, 0.004
+    # exact volume of the sphere outside the pipe (rho >= rp), centre on the pipe surface
+    def chord(th, rho):
+        d2 = rho * rho + rp * rp - 2 * rho * rp * math.cos(th)
+        return 2 * math.sqrt(max(r * r - d2, 0.0)) * rho
+
+    def th_max(rho):
+        return math.acos(min(1.0, max(-1.0, (rho * rho + rp * rp - r * r) / (2 * rho * rp))))
+
+    outside, _ = integrate.dblquad(chord, rp, rp + r, lambda q: -th_max(q), th_max, epsrel=1e-10)
+    full = SPHERE * r**3
+    assert outside / full == pytest.approx(0.5188, abs=1e-4)  # the pipe's curvature: not 0.5
+
+    t = math.radians(99.0)  # mid-bin 5; the sphere spans 87.5 to 110.5 degrees (bins 4 to 6)
+    c = np.array([[rp * math.cos(t), rp * math.sin(t), 0.0]])
+    ring = RingField(rp, w, (-0.01, 0.01), voxel_size=r / 20, speed_scale=1.0)
+    ring.compute(c, np.zeros((1, 3)), [r])
+    solid = ring.solid_volume
+    assert solid.sum() == pytest.approx(outside, rel=3e-3)
+    assert solid[4] == pytest.approx(solid[6], rel=2e-2)  # symmetric about 99 degrees
+    assert solid[5] > 5 * solid[4] > 0
+    assert np.all(np.delete(solid, [4, 5, 6]) == 0.0)
+
+
+def test_overlapping_spheres_are_not_double_counted():
+    r, d = 1.0, 1.0
+    c = np.array([[0.0, 0.0, 0.0], [d, 0.0, 0.0]]) + 0.0371
+    lens = math.pi * (4 * r + d) * (2 * r - d) ** 2 / 12
+    union = 2 * SPHERE * r**3 - lens
+    for kw in ({}, {"prism_z_range": (-3.0, 3.0)}):
+        v = sphere_volume_in_bins(c, [r, r], one_bin, 1, r / 25, **kw)[0]
+        assert v == pytest.approx(union, rel=2e-3)
+        assert abs(v - 2 * SPHERE) / union > 0.1  # the double count would be far off
+    # identical spheres: the union is one sphere
+    v2 = sphere_volume_in_bins(np.vstack([c[0], c[0]]), [r, r], one_bin, 1, r / 10)[0]
+    v1 = sphere_volume_in_bins(c[:1], [r], one_bin, 1, r / 10)[0]
+    assert v2 == v1
+
+
+# ---------------------------------------------------------------------------- lattices
+def _lattice(kind, n, shift, r=1.0):
+    if kind == "sc":
+        a = 2 * r
+        basis = np.zeros((1, 3))
+    else:
+        a = 2 * math.sqrt(2) * r
+        basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    g = np.stack(np.meshgrid(*[np.arange(-1, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    p = ((g[:, None, :] + basis[None]) * a).reshape(-1, 3) + np.asarray(shift) * a
+    size = a * n
+    keep = np.all((p > -r) & (p < size + r), axis=1)
+    return p[keep], size
+
+
+@pytest.mark.parametrize(
+    "kind, n, exact, bound",
+    [("sc", 3, math.pi / 6, 0.015), ("fcc", 2, math.pi / (3 * math.sqrt(2)), 0.008)],
+)
+def test_lattice_packing_converges(kind, n, exact, bound):
+    """Packing of a box filled with a touching lattice -> pi/6 (SC), pi/(3 sqrt 2) (FCC).
+
+    Measured rms relative error over 8 random shifts (prism path), h/r = 0.4, 0.2, 0.1:
+    SC 6.3e-2, 1.0e-2, 3.4e-3; FCC 1.2e-2, 5.0e-3, 2.0e-3. Bounds at the default (0.2 r):
+    SC 1.5e-2, FCC 8e-3.
+    """
+    rng = np.random.default_rng(7)
+    shifts = rng.random((8, 3))
+    rms = {}
+    for f in (0.4, 0.2, 0.1):
+        errs = []
+        for s in shifts:
+            p, size = _lattice(kind, n, s)
+            box = BoxBins([0, 0, 0], [size] * 3)
+            v = sphere_volume_in_bins(p, np.ones(len(p)), box, 1, f, prism_z_range=(0, size))[0]
+            errs.append(v / size**3 / exact - 1)
+        rms[f] = float(np.sqrt(np.mean(np.square(errs))))
+    assert rms[0.4] > rms[0.2] > rms[0.1]
+    assert rms[DEFAULT_VOXEL_FRACTION] < bound
+    assert rms[0.1] < bound / 2
+
+
+def test_lattice_general_path_box_on_voxel_faces():
+    """General path, SC box whose faces fall on voxel faces: converges to pi/6."""
+    p, size = _lattice("sc", 3, [0.31, 0.77, 0.52])
+    box = BoxBins([0, 0, 0], [size] * 3, (2, 3, 1))
+    errs = []
+    for f in (0.4, 0.2, 0.1):
+        v = sphere_volume_in_bins(p, np.ones(len(p)), box, box.n_bins, f)
+        errs.append(abs(v.sum() / size**3 / (math.pi / 6) - 1))
+    assert errs[0] > errs[2]
+    assert errs[2] < 5e-3
+
+
+# ---------------------------------------------------------------------------- paths agree
+def _random_bed(n, rng, size=0.05, r=0.004):
+    c = rng.uniform(0, size, (n, 3))
+    rad = r * rng.uniform(0.9, 1.1, n)
+    return c, rad
+
+
+def test_prism_path_equals_general_path_on_aligned_bins():
+    rng = np.random.default_rng(5)
+    c, rad = _random_bed(60, rng)  # many overlaps
+    h = 0.001
+    box = BoxBins([0.005, 0.01, 0.0], [0.045, 0.04, 0.05], (4, 3, 1))  # faces on voxel faces
+    general = voxel_counts_in_bins(c, rad, box, box.n_bins, h)
+    for s in (1, 8):
+        prism = voxel_counts_in_bins(
+            c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), edge_subsamples=s
+        )
+        np.testing.assert_allclose(prism, general, rtol=1e-12, atol=1e-9)
+    assert np.all(general > 0)
+
+
+def test_slabs_give_the_same_counts(monkeypatch):
+    rng = np.random.default_rng(9)
+    c, rad = _random_bed(80, rng)
+    box = BoxBins([0.0, 0.0, 0.0], [0.05, 0.05, 0.05], (3, 3, 2))
+    h = 0.0007
+    ref = voxel_counts_in_bins(c, rad, box, box.n_bins, h)
+    ref_p = voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05))
+    monkeypatch.setattr(vx, "_BITMAP_LIMIT", 20000)
+    monkeypatch.setattr(vx, "_SLAB_VOXELS", 5000)
+    monkeypatch.setattr(vx, "_CHUNK_ELEMENTS", 3000)
+    np.testing.assert_array_equal(voxel_counts_in_bins(c, rad, box, box.n_bins, h), ref)
+    np.testing.assert_allclose(
+        voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05)),
+        ref_p,
+        rtol=1e-12,
+    )
+
+
+def test_origin_shift_changes_little_and_total_matches_union():
+    rng = np.random.default_rng(2)
+    c, rad = _random_bed(40, rng)
+    h = default_voxel_size(rad) / 2
+    a = sphere_volume_in_bins(c, rad, one_bin, 1, h)[0]
+    b = sphere_volume_in_bins(c, rad, one_bin, 1, h, origin=(0.3 * h, 0.1 * h, 0.7 * h))[0]
+    assert a == pytest.approx(b, rel=5e-3)
+    assert a < np.sum(SPHERE * rad**3)  # the overlaps count once
+
+
+# ---------------------------------------------------------------------------- ring packing
+def _polar_reference(p, rad, rp, w, zr, n_bins=20, nr=80, nt=80):
+    """Exact union of z-chords integrated on a polar midpoint grid aligned with the bins."""
+    from scipy.spatial import cKDTree
+
+    zlo, zhi = zr
+    tree = cKDTree(p[:, :2])
+    dr = w / nr
+    rr = rp + (np.arange(nr) + 0.5) * dr
+    dth = 2 * math.pi / n_bins
+    out = np.zeros(n_bins)
+    for k in range(n_bins):
+        dt = dth / nt
+        tt = k * dth + (np.arange(nt) + 0.5) * dt
+        R, T = (a.ravel() for a in np.meshgrid(rr, tt, indexing="ij"))
+        q = np.stack([R * np.cos(T), R * np.sin(T)], 1)
+        lists = tree.query_ball_point(q, rad.max())
+        pi = np.repeat(np.arange(len(q)), [len(x) for x in lists])
+        if pi.size == 0:
+            continue
+        si = np.concatenate([np.asarray(x, dtype=int) for x in lists])
+        h2 = rad[si] ** 2 - ((p[si, :2] - q[pi]) ** 2).sum(1)
+        keep = h2 > 0
+        pi, si, hl = pi[keep], si[keep], np.sqrt(h2[keep])
+        lo = np.clip(p[si, 2] - hl, zlo, zhi)
+        hi = np.clip(p[si, 2] + hl, zlo, zhi)
+        o = np.lexsort((lo, pi))
+        pi, lo, hi = pi[o], lo[o], hi[o]
+        off = pi * (4 * (zhi - zlo) + 1.0)
+        A, B = lo + off, hi + off
+        prev = np.concatenate([[-np.inf], np.maximum.accumulate(B)[:-1]])
+        length = np.clip(B - np.maximum(A, prev), 0, None)
+        out[k] = (np.bincount(pi, weights=length, minlength=len(q)) * R * dr * dt).sum()
+    return out / annular_sector_volume(rp, rp + w, 0, dth, zhi - zlo)
+
+
+def test_ring_packing_matches_exact_reference_on_a_dense_bed():
+    rng = np.random.default_rng(4)
+    rp, w, r = 0.02, 0.008, 0.004
+    a = 2.1 * math.sqrt(2) * r
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    g = np.stack(np.meshgrid(np.arange(-5, 6), np.arange(-5, 6), np.arange(-1, 6), indexing="ij"), -1)
+    p = (g.reshape(-1, 3)[:, None, :] * a + basis[None]).reshape(-1, 3) + rng.uniform(0, a, 3)
+    p += rng.uniform(-3e-4, 3e-4, p.shape)
+    rho = np.hypot(p[:, 0], p[:, 1])
+    p = p[(rho > rp + r) & (rho < 0.05)]
+    rad = r * rng.uniform(0.9, 1.1, len(p))
+    zr = (0.003, 0.0431)  # ends cut spheres, not on voxel faces
+    ring = RingField(rp, w, zr, speed_scale=1.0).compute(p, np.zeros_like(p), rad)
+    ref = _polar_reference(p, rad, rp, w, zr)
+    assert np.all(ref > 0.05)  # the bed fills the whole ring
+    err = ring.packing - ref
+    assert np.sqrt(np.mean(err**2)) < 2.5e-3  # measured 1.7e-3 (5.6e-3 without edge sharing)
+    assert np.max(np.abs(err)) < 6e-3  # measured 3.9e-3 (9.5e-3 without)
+    assert ring.params["voxel_size"] == pytest.approx(DEFAULT_VOXEL_FRACTION * rad.mean())
+
+
+# ---------------------------------------------------------------------------- volumes, errors
+def test_annular_sector_volume():
+    assert annular_sector_volume(1.0, 2.0, 0.0, 2 * math.pi, 3.0) == pytest.approx(9 * math.pi)
+    assert annular_sector_volume(1.0, 2.0, 0.0, 18.0, 1.0, degrees=True) == pytest.approx(
+        math.pi / 10 / 2 * 3.0
+    )
+    ring = RingField(0.02, 0.008, (0.0, 0.16), speed_scale=1.0)
+    assert ring.bin_volume.sum() == pytest.approx(math.pi * (0.028**2 - 0.02**2) * 0.16)
+
+
+def test_default_voxel_size():
+    assert default_voxel_size([0.0036, 0.0044]) == pytest.approx(DEFAULT_VOXEL_FRACTION * 0.004)
+    with pytest.raises(AnalysisError):
+        default_voxel_size([])
+
+
+def test_bad_inputs_raise_typed_errors():
+    c = np.zeros((2, 3))
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 1, 0.0)
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 0, 0.1)
+    with pytest.raises(AnalysisError):
+        sphere_volume_in_bins(np.zeros((2, 2)), [1, 1], one_bin, 1, 0.1)
+    with pytest.raises(AnalysisError):
+        sphere_volume_in_bins(c, [1, 1, 1], one_bin, 1, 0.1)
+    with pytest.raises(AnalysisError):
+        sphere_volume_in_bins(c, [1, 1], lambda p: np.full(len(p), 3), 2, 0.1)
+    with pytest.raises(AnalysisError):
+        sphere_volume_in_bins(c, [1, 1], lambda p: np.zeros(len(p)), 1, 0.1)  # float bins
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 1, 1e-3)  # too many voxels per sphere
+    assert sphere_volume_in_bins(np.zeros((0, 3)), [], one_bin, 3, 0.1).tolist() == [0, 0, 0]
