@@ -1,0 +1,155 @@
+"""Benchmark of the whole analysis of one run (``drumlig.analysis.analyse_run``).
+
+Scene: the paper's drum (Rd 0.2 m, length 0.16 m, C2: Rp 0.02 m, 4 mm beads +-10 %), rendered as
+a run folder, with synthetic binary dumps in place of a LIGGGHTS run: a jittered FCC bed of about
+20,000 spheres filling the drum below h0 (beta 0.5), moving as a rigid rotation with a random
+velocity on top, at the deck's dump cadence (36 ring frames and 4 full frames a revolution) for
+``--revolutions`` revolutions (default 3; the scene's transient of one revolution is skipped).
+
+Printed: particle-frames handled per second (every particle of every frame read: the ring dumps
+hold only the particles near the pipe, the full dumps the whole bed) for the frame passes alone
+and for the whole call (with the figures and VTK files), where the time goes (reading, ring
+field with its voxel packing, section map, outputs) and the voxel share, for a few voxel sizes;
+then the cost of a cached re-analysis.
+
+Run: ``python bench/bench_analysis.py [--revolutions N] [--keep DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import drumlig.fields.ring as ring_module  # noqa: E402
+from drumlig.analysis import AnalysisOptions, analyse_run  # noqa: E402
+from drumlig.scene import Scene  # noqa: E402
+from drumlig.workspace import RunRecord, render_run  # noqa: E402
+
+
+def write_frame(path: Path, timestep: int, data: np.ndarray, box: np.ndarray) -> None:
+    """One frame in LIGGGHTS' binary dump layout (one chunk)."""
+    n, ncols = data.shape
+    head = struct.pack("<qqi6i", timestep, n, 0, *([1] * 6)) + np.asarray(box, "<f8").tobytes()
+    body = struct.pack("<ii", ncols, 1) + struct.pack("<i", n * ncols) + np.ascontiguousarray(data, "<f8").tobytes()
+    path.write_bytes(head + body)
+
+
+def make_bed(rec: RunRecord, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Jittered, randomly shifted FCC bed below h0: positions (N, 3) and radii (N,)."""
+    d, g = rec.derived, rec.inputs["geometry"]
+    r, rp, rd, length = d["radius_mean"], d["pipe_radius"], g["drum_radius"], g["drum_length"]
+    rng = np.random.default_rng(seed)
+    a = 2.1 * np.sqrt(2) * r
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    m, nz = int(rd / a) + 2, int(length / a) + 2
+    grid = np.stack(np.meshgrid(np.arange(-m, m + 1), np.arange(-m, m + 1), np.arange(-1, nz), indexing="ij"), -1)
+    p = (grid.reshape(-1, 3)[:, None, :] * a + basis[None]).reshape(-1, 3) + rng.uniform(0, a, 3)
+    p += rng.uniform(-0.3e-3, 0.3e-3, p.shape)
+    rho = np.hypot(p[:, 0], p[:, 1])
+    rmax = max(d["class_radii"])
+    ok = (rho < rd - rmax) & (rho > rp + rmax) & (p[:, 1] < d["h0"]) & (p[:, 2] > rmax) & (p[:, 2] < length - rmax)
+    p = p[ok]
+    return p, rng.choice(np.asarray(d["class_radii"]), len(p))
+
+
+def synthetic_run(root: Path, revolutions: int) -> tuple[Path, int]:
+    """Render the paper scene and write its dumps; returns the run folder and the bed size."""
+    run = render_run(Scene(), root, mesh_cache=root / "meshes")
+    rec = RunRecord.load(run)
+    d = rec.derived
+    pos, rad = make_bed(rec)
+    n = len(pos)
+    rho = np.hypot(pos[:, 0], pos[:, 1])
+    near = (rho > d["ring_dump_inner"]) & (rho < d["ring_dump_outer"])
+    rng = np.random.default_rng(2)
+    box = np.asarray(d["box"], float).ravel()
+    end = revolutions * d["steps_per_revolution"]
+    for kind, every, sel in (("ring", d["ring_dump_every"], near), ("full", d["full_dump_every"], np.ones(n, bool))):
+        for ts in range(0, end + 1, every):
+            vel = d["omega"] * np.column_stack([-pos[:, 1], pos[:, 0], np.zeros(n)]) + rng.normal(0, 0.05, (n, 3))
+            cols = np.column_stack([np.arange(1, n + 1), np.ones(n), pos, vel, rad])
+            write_frame(run / "dumps" / f"{kind}_{ts}.bin", ts, cols[sel], box)
+    return run, n
+
+
+class VoxelClock:
+    """Wraps the ring's voxel counter to time it."""
+
+    def __init__(self):
+        self.seconds = 0.0
+        self.real = ring_module.voxel_counts_in_bins
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self.real(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+
+def particle_frames(result) -> int:
+    """Particles in every frame the analysis read (from the dump headers)."""
+    from drumlig.dump import list_frames
+
+    used = {(f["file"], f["timestep"]) for kind in ("ring", "full") for f in result.record["frames_used"][kind]}
+    entries = list_frames(str(result.run_dir / "dumps" / "*_*.bin"))
+    return sum(e.natoms for e in entries if (e.path.name, e.timestep) in used and not e.path.name.startswith("settled"))
+
+
+def bench(run: Path, fractions) -> None:
+    rec = RunRecord.load(run)
+    r_mean = rec.derived["radius_mean"]
+    analyse_run(run, AnalysisOptions(revolutions=1), force=True)  # warm-up: imports, font cache
+    print("| voxel h | h / r | frames | particle-frames | frame passes s | particle-frames / s (passes) | "
+          "whole call s | particle-frames / s (whole) | reading | ring w/o voxels | voxels | section | outputs | "
+          "voxel share of passes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for f in fractions:
+        clock = VoxelClock()
+        ring_module.voxel_counts_in_bins = clock
+        try:
+            t0 = time.perf_counter()
+            result = analyse_run(run, AnalysisOptions(voxel_size=f * r_mean), force=True)
+            whole = time.perf_counter() - t0
+        finally:
+            ring_module.voxel_counts_in_bins = clock.real
+        t = result.record["timings_s"]
+        passes = t["ring"] + t["section"]
+        reading = t["ring_reading"] + t["section_reading"]
+        pf = particle_frames(result)
+        nf = len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
+        ring_only = t["ring"] - t["ring_reading"] - clock.seconds
+        print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {nf} | {pf} | {passes:.2f} | {pf / passes:.3g} | {whole:.2f} | "
+              f"{pf / whole:.3g} | {reading:.2f} s | {ring_only:.2f} s | {clock.seconds:.2f} s | "
+              f"{t['section'] - t['section_reading']:.2f} s | {t['outputs']:.2f} s | {clock.seconds / passes:.0%} |")
+    t0 = time.perf_counter()
+    cached = analyse_run(run, AnalysisOptions(voxel_size=fractions[-1] * r_mean))
+    print(f"\ncached re-analysis: {time.perf_counter() - t0:.3f} s (from cache: {cached.from_cache})")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--revolutions", type=int, default=3, help="Revolutions dumped (the first is skipped as transient).")
+    ap.add_argument("--keep", type=Path, help="Build the synthetic run under this folder and keep it.")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        t0 = time.perf_counter()
+        run, n = synthetic_run(root, args.revolutions)
+        rec = RunRecord.load(run)
+        print(f"synthetic paper-scale run: {n} particles, {args.revolutions} revolution(s), "
+              f"ring dumps every {rec.derived['ring_dump_every']} steps, full every {rec.derived['full_dump_every']} "
+              f"(written in {time.perf_counter() - t0:.1f} s)\n")
+        bench(run, (0.4, 0.2, 0.1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,378 @@
+"""drumlig.analysis: the whole chain on a real run, and its orchestration on synthetic dumps."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from drumlig import analysis
+from drumlig.analysis import AnalysisOptions, analyse_run, analyse_runs
+from drumlig.cli import main, parse_length
+from drumlig.errors import AnalysisError, ConfigError
+from drumlig.regime import RegimeOptions, ZoneOptions
+from drumlig.scene import Fill, small_scene
+from drumlig.workspace import RunRecord, render_run
+
+G = 9.81
+COLUMNS = ("id", "type", "x", "y", "z", "vx", "vy", "vz", "radius")
+
+
+# ------------------------------------------------------------------------ synthetic runs
+
+
+def write_frame(path: Path, timestep: int, data: np.ndarray, box) -> None:
+    """One frame in LIGGGHTS' binary dump layout (one chunk)."""
+    n, ncols = data.shape
+    head = struct.pack("<qqi6i", timestep, n, 0, *([1] * 6)) + np.asarray(box, "<f8").tobytes()
+    body = struct.pack("<ii", ncols, 1) + struct.pack("<i", n * ncols) + np.ascontiguousarray(data, "<f8").tobytes()
+    path.write_bytes(head + body)
+
+
+def lattice_bed(rec: RunRecord) -> np.ndarray:
+    """Touching spheres of the mean radius on a cubic lattice filling the drum below h0, (N, 3)."""
+    d, g = rec.derived, rec.inputs["geometry"]
+    r, rp, rd, length = d["radius_mean"], d["pipe_radius"], g["drum_radius"], g["drum_length"]
+    a = 2 * r
+    ax = np.arange(-rd, rd, a) + 0.5 * a
+    az = np.arange(r, length - r + 1e-12, a)
+    p = np.stack(np.meshgrid(ax, ax, az, indexing="ij"), -1).reshape(-1, 3)
+    rho = np.hypot(p[:, 0], p[:, 1])
+    return p[(rho > rp + r) & (rho < rd - r) & (p[:, 1] < d["h0"])]
+
+
+def rigid_columns(pos: np.ndarray, omega: float, radius: float) -> np.ndarray:
+    """Dump columns of a rigid rotation at ``omega`` about +z: v = omega x r."""
+    n = len(pos)
+    vel = omega * np.column_stack([-pos[:, 1], pos[:, 0], np.zeros(n)])
+    return np.column_stack([np.arange(1, n + 1), np.ones(n), pos, vel, np.full(n, radius)])
+
+
+def fake_run(root: Path, mesh_cache: Path, *, beta: float = 0.5, revolutions: float = 2.0, name: str | None = None,
+             spin=lambda rev: 1.0) -> Path:
+    """A rendered small-scene run whose dumps are a rigid rotation of a lattice bed.
+
+    ``spin(rev)`` scales omega in revolution ``rev`` (so revolutions can be told apart).
+    Ring frames every ``ring_dump_every`` steps and full frames every ``full_dump_every`` up to
+    ``revolutions`` periods plus three ring intervals (an incomplete revolution at the end).
+    """
+    run = render_run(small_scene(fill=Fill(beta=beta)), root, name=name, mesh_cache=mesh_cache)
+    rec = RunRecord.load(run)
+    d = rec.derived
+    pos = lattice_bed(rec)
+    rho = np.hypot(pos[:, 0], pos[:, 1])
+    ring_zone = (rho > d["ring_dump_inner"]) & (rho < d["ring_dump_outer"])
+    spr, last = d["steps_per_revolution"], int(revolutions * d["steps_per_revolution"]) + 3 * d["ring_dump_every"]
+    box = np.asarray(d["box"], float).ravel()
+    for kind, every, sel in (("ring", d["ring_dump_every"], ring_zone), ("full", d["full_dump_every"], slice(None))):
+        for ts in range(0, last + 1, every):
+            cols = rigid_columns(pos, d["omega"] * spin(ts // spr), d["radius_mean"])
+            write_frame(run / "dumps" / f"{kind}_{ts}.bin", ts, cols[sel], box)
+    return run
+
+
+def ring_mean_rho(rec: RunRecord, n_bins: int = 20) -> np.ndarray:
+    """Mean rho of the lattice centres in each ring bin (the expected v_theta / omega)."""
+    d = rec.derived
+    pos = lattice_bed(rec)
+    rho = np.hypot(pos[:, 0], pos[:, 1])
+    inside = (rho >= d["ring_inner"]) & (rho < d["ring_outer"])
+    theta = np.degrees(np.arctan2(pos[:, 1], pos[:, 0])) % 360
+    k = np.floor(theta / (360 / n_bins)).astype(int)
+    out = np.full(n_bins, np.nan)
+    for b in range(n_bins):
+        m = inside & (k == b)
+        if m.any():
+            out[b] = rho[m].mean()
+    return out
+
+
+@pytest.fixture
+def count_compute(monkeypatch):
+    """Count the frame passes (recomputations) of analyse_run."""
+    calls = []
+    real = analysis._compute
+
+    def counting(*args, **kwargs):
+        calls.append(args[0].path)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(analysis, "_compute", counting)
+    return calls
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory, mesh_cache) -> Path:
+    """Rigid rotation, omega in revolution 0 and 2 omega in revolution 1."""
+    return fake_run(tmp_path_factory.mktemp("synthetic"), mesh_cache, spin=lambda rev: 1.0 + rev)
+
+
+# ------------------------------------------------------------------------ the real run
+
+
+@pytest.fixture(scope="module")
+def real(small_run, tmp_path_factory) -> Path:
+    """A copy of the session's small run (its folder stays untouched for other tests)."""
+    dest = tmp_path_factory.mktemp("real") / small_run.name
+    shutil.copytree(small_run, dest)
+    return dest
+
+
+def test_whole_chain_on_the_small_run(real):
+    frames = []
+    result = analyse_run(real, progress=lambda done, total: frames.append((done, total)))
+    out = real / "analysis"
+    for name in analysis.FILES.values():
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    rec = RunRecord.load(real)
+    d = rec.derived
+    assert frames[-1][0] == frames[-1][1] == len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
+
+    prof = pd.read_csv(out / "ring_profile.csv")
+    assert len(prof) == 20 and prof["n_revolutions"].iloc[0] == 1
+    # the single frame at the run's last step would start a revolution of its own: it is not used
+    assert prof["n_frames"].iloc[0] >= 30
+    pk = prof["packing"].to_numpy()
+    assert np.all((pk >= 0) & (pk <= 0.75))
+    well = prof["count"] >= 0.5 * prof["count"].max()
+    assert well.sum() >= 3 and np.all((pk[well] > 0.2) & (pk[well] < 0.75))
+
+    occupied = prof["count"] > 0
+    speed = prof.loc[occupied, "speed_scaled"].to_numpy()
+    assert np.all(np.isfinite(speed)) and np.all(speed > 0)
+    scale = math.sqrt(2 * G * rec.inputs["geometry"]["drum_radius"])
+    rim = d["omega"] * rec.inputs["geometry"]["drum_radius"] / scale
+    # The dense bed is carried by the drum, slower than its rim; grains cascading over the pipe
+    # may pass the rim speed but not the rim speed plus a free fall across the drum.
+    dense = (prof["packing"] > 0.3).to_numpy()
+    assert dense.any() and np.all(prof["speed_scaled"].to_numpy()[dense] < rim)
+    assert np.all(speed < rim + math.sqrt(2.0))
+
+    regime = json.loads((out / "regime.json").read_text())
+    assert regime["regime"] in ("MU", "BF", "MD") and regime["reason"]
+    for key in ("F_over", "F_under", "under_share", "depleted_top_back_deg", "regime_per_rev", "rev_agreement"):
+        assert key in regime["evidence"]
+    assert regime["thresholds"]["s_low"] == pytest.approx(0.1)
+    zones = json.loads((out / "zones.json").read_text())
+    assert zones["zone1_peak"] == pytest.approx(result.zones.zone1_peak)
+    opts = json.loads((out / "options.json").read_text())
+    assert opts["drumlig"] and opts["resolved"]["voxel_size"] == pytest.approx(0.2 * d["radius_mean"])
+    assert opts["resolved"]["skip"] == 0.0 and opts["options"]["skip"] is None
+    assert opts["frames_used"]["ring"][0]["timestep"] == 0
+    assert len(opts["dumps"]["ring"]) >= opts["options"]["n_bins"]  # every dump file listed
+    assert result.summary()["regime"] == regime["regime"]
+
+
+def test_cache_force_and_option_change(real, count_compute):
+    first = analyse_run(real)  # may come from the cache of the chain test: either way it is stored
+    stamp = (real / "analysis" / "options.json").stat().st_mtime_ns
+    n = len(count_compute)
+    again = analyse_run(real)
+    assert again.from_cache and len(count_compute) == n
+    assert (real / "analysis" / "options.json").stat().st_mtime_ns == stamp
+    pd.testing.assert_frame_equal(again.profile, first.profile, check_dtype=False)
+    assert again.regime.regime == first.regime.regime
+    assert analysis._jsonable(again.zones.as_dict()) == analysis._jsonable(first.zones.as_dict())
+    assert again.summary()["zone1_peak"] == pytest.approx(first.summary()["zone1_peak"])
+
+    forced = analyse_run(real, force=True)
+    assert not forced.from_cache and len(count_compute) == n + 1
+
+    coarse = analyse_run(real, AnalysisOptions(voxel_size=0.0012))
+    assert not coarse.from_cache and len(count_compute) == n + 2
+    assert json.loads((real / "analysis" / "options.json").read_text())["resolved"]["voxel_size"] == 0.0012
+    assert analyse_run(real, AnalysisOptions(voxel_size=0.0012)).from_cache
+
+
+def test_a_crash_while_writing_keeps_the_previous_results(real, monkeypatch):
+    analyse_run(real)
+    before = (real / "analysis" / "options.json").read_text()
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(analysis, "_write_vtk", boom)
+    with pytest.raises(RuntimeError):
+        analyse_run(real, AnalysisOptions(n_bins=10))
+    assert (real / "analysis" / "options.json").read_text() == before
+    assert not [p for p in real.iterdir() if p.name.startswith(".analysis")]
+
+
+# ------------------------------------------------------------------------ synthetic runs
+
+
+def test_rigid_rotation_gives_v_theta_omega_rho_per_revolution(synthetic):
+    rec = RunRecord.load(synthetic)
+    omega = rec.derived["omega"]
+    result = analyse_run(synthetic)
+    assert result.n_revolutions == 2  # the three frames of revolution 2 are incomplete
+    assert result.record["revolutions_used"] == [0, 1]
+    rho = ring_mean_rho(rec)
+    occ = np.isfinite(rho)
+    per = result.per_revolution
+    for rev, spin in ((0, 1.0), (1, 2.0)):
+        got = per[per["rev"] == rev].sort_values("bin")
+        np.testing.assert_allclose(got["v_theta"].to_numpy()[occ], spin * omega * rho[occ], rtol=1e-9)
+        assert got["n_frames"].iloc[0] == pytest.approx(rec.derived["steps_per_revolution"] / rec.derived["ring_dump_every"], abs=1.01)
+    prof = result.profile
+    np.testing.assert_allclose(prof["v_theta"].to_numpy()[occ], 1.5 * omega * rho[occ], rtol=1e-9)
+    scale = math.sqrt(2 * G * rec.inputs["geometry"]["drum_radius"])
+    np.testing.assert_allclose(prof["speed_scaled"].to_numpy()[occ], 1.5 * omega * rho[occ] / scale, rtol=1e-9)
+    assert np.all(np.isnan(prof["v_theta"].to_numpy()[~occ]))
+    # the bed moves counter-clockwise everywhere: no flux under the pipe
+    assert result.regime.regime == "MU" and result.regime.evidence["F_under"] == 0.0
+    assert result.regime.evidence["regime_per_rev"] == ["MU", "MU"]
+    # the section map of a rigid rotation: v = omega x r at the cell's particles
+    sec = result.section.dropna(subset=["vx"])
+    assert len(sec) > 10 and np.all(sec["vy"][sec["x"] > 0.02] > 0)
+
+
+def test_skip_and_revolutions_choose_the_revolutions(synthetic):
+    rec = RunRecord.load(synthetic)
+    omega = rec.derived["omega"]
+    rho = ring_mean_rho(rec)
+    occ = np.isfinite(rho)
+    second = analyse_run(synthetic, AnalysisOptions(skip=1))
+    assert second.n_revolutions == 1 and second.record["t_start"] == pytest.approx(rec.derived["period"])
+    np.testing.assert_allclose(second.profile["v_theta"].to_numpy()[occ], 2 * omega * rho[occ], rtol=1e-9)
+    # full frames of the section map come from the same window
+    times = [f["time"] for f in second.record["frames_used"]["full"]]
+    assert min(times) >= rec.derived["period"] * (1 - 1e-9) and max(times) < 2 * rec.derived["period"]
+    first = analyse_run(synthetic, AnalysisOptions(revolutions=1))
+    assert first.record["revolutions_used"] == [0]
+    np.testing.assert_allclose(first.profile["v_theta"].to_numpy()[occ], omega * rho[occ], rtol=1e-9)
+    with pytest.raises(AnalysisError, match="at least one complete revolution"):
+        analyse_run(synthetic, AnalysisOptions(skip=1.5))
+
+
+# plots.plot_section_map hands matplotlib's quiver all-zero arrows here (its autoscale divides by 0)
+@pytest.mark.filterwarnings("ignore:.*encountered in:RuntimeWarning")
+def test_a_still_bed_is_analysed_without_a_regime_call(tmp_path, mesh_cache, count_compute):
+    run = fake_run(tmp_path, mesh_cache, beta=2.0, revolutions=1.0, spin=lambda rev: 0.0)  # pipe buried
+    # the coarse lattice leaves some ring bins thin: count none as depleted
+    opts = AnalysisOptions(regime=RegimeOptions(zones=ZoneOptions(depletion_packing=0.0)))
+    result = analyse_run(run, opts)
+    assert result.regime is None and "no downhill flux" in result.regime_error
+    assert result.zones.zone3_extent == 0.0 and result.zones.depletion_threshold == 0.0
+    stored = json.loads((run / "analysis" / "regime.json").read_text())
+    assert stored["regime"] is None and stored["reason"] == result.regime_error and stored["thresholds"]
+    again = analyse_run(run, opts)
+    assert again.from_cache and again.regime is None and again.regime_error == result.regime_error
+    assert again.summary()["regime"] is None and len(count_compute) == 1
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"voxel_size": -1e-3}, "voxel_size"),
+        ({"revolutions": 0}, "revolutions"),
+        ({"skip": -1}, "skip"),
+        ({"n_bins": 2.5}, "n_bins"),
+        ({"section_solid": "exact"}, "section_solid"),
+        ({"end_band": float("nan")}, "end_band"),
+    ],
+)
+def test_bad_options(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        AnalysisOptions(**kwargs)
+
+
+def test_options_that_do_not_fit_the_run(synthetic):
+    with pytest.raises(ConfigError, match="beyond the ring dumps"):
+        analyse_run(synthetic, AnalysisOptions(ring_width=0.05))
+    with pytest.raises(ConfigError, match="leaves no drum length"):
+        analyse_run(synthetic, AnalysisOptions(end_band=0.02))
+    opts = AnalysisOptions(voxel_size=0.4e-3, revolutions=1)
+    assert opts.as_dict()["voxel_size"] == 0.4e-3 and "s_low" in opts.as_dict()["regime"]
+
+
+def test_study_of_several_runs(tmp_path, mesh_cache):
+    root = tmp_path / "study"
+    fake_run(root, mesh_cache, beta=0.5, name="b050")
+    fake_run(root, mesh_cache, beta=1.0, name="b100")
+    fake_run(root, mesh_cache, beta=0.5, revolutions=0.5, name="short")
+    failed = render_run(small_scene(), root, name="failed", mesh_cache=mesh_cache)  # no dumps needed
+    (failed / "status.json").write_text(json.dumps({"state": "failed", "reason": "atoms lost"}))
+    calls = []
+    table = analyse_runs(root, jobs=2, progress=lambda done, total: calls.append((done, total)))
+    assert calls[-1] == (4, 4)
+    status = dict(zip(table["run"], table["status"]))
+    assert status == {"b050": "analysed", "b100": "analysed", "failed": "skipped", "short": "skipped"}
+    reasons = dict(zip(table["run"], table["reason"]))
+    assert "atoms lost" in reasons["failed"] and "complete revolution" in reasons["short"]
+    on_disk = pd.read_csv(root / "summary.csv")
+    assert list(on_disk.columns[:12]) == ["run", "froude", "rpm", "beta", "ratio", "config", "regime", "zone1_peak",
+                                         "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent"]
+    assert set(on_disk.loc[on_disk["status"] == "analysed", "regime"]) == {"MU"}
+    assert (on_disk.loc[on_disk["status"] == "analysed", "n_revolutions"] == 2).all()
+    figs = sorted(p.name for p in (root / "figures").iterdir())
+    assert figs == ["profiles_vs_b_R3.33.png", "section_maps_fr0.134.png", "zone_peaks_vs_b_R3.33.png"]
+    assert (root / "bed_behaviour.png").is_file()
+    assert len(table.attrs["figures"]) == 4
+
+    # the second pass is read from every run's cache, in this process
+    again = analyse_runs(root, jobs=1)
+    assert set(again.loc[again["run"].isin(["b050", "b100"]), "status"]) == {"cached"}
+
+
+def test_a_single_analysable_run_makes_no_comparison_figures(tmp_path, mesh_cache):
+    root = tmp_path / "one"
+    fake_run(root, mesh_cache, name="only", revolutions=1.0)
+    table = analyse_runs(root, jobs=1)
+    assert list(table["status"]) == ["analysed"]
+    assert not (root / "bed_behaviour.png").exists() and not any((root / "figures").iterdir())
+
+
+# ------------------------------------------------------------------------ command line
+
+
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    try:
+        main(["analyse", *args])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_on_a_run_and_on_a_folder(capsys, synthetic):
+    code, out, err = run_cli(capsys, str(synthetic), "--quiet", "--voxel", "0.8mm")
+    assert code == 0, err
+    assert "MU: under share" in out and "zone I peak" in out and "voxel 0.8 mm" in out
+    code, out, err = run_cli(capsys, str(synthetic.parent), "--quiet", "--jobs", "1")
+    assert code == 0, err
+    assert synthetic.name in out and "summary:" in out
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["{tmp}"], "holds no run folder"),
+        (["{tmp}/missing"], "neither a run folder"),
+        (["{run}", "--voxel", "0.4"], "expected a positive length with a unit"),
+        (["{run}", "--voxel", "fast"], "expected a positive length with a unit"),
+        (["{run}", "--voxel", "0mm"], "must be > 0"),
+        (["{run}", "--revolutions", "0"], "revolutions"),
+    ],
+)
+def test_cli_errors_are_one_line(capsys, tmp_path, synthetic, args, match):
+    argv = [a.format(tmp=tmp_path, run=synthetic) for a in args]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 1
+    assert match in err and err.startswith("drumlig: error:")
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_parse_length():
+    assert parse_length("0.4mm") == pytest.approx(4e-4)
+    assert parse_length(" 8e-4 m ") == pytest.approx(8e-4)
+    assert parse_length("1.2MM".lower()) == pytest.approx(1.2e-3)
+    with pytest.raises(ConfigError):
+        parse_length("0.4 cm")
