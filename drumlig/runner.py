@@ -29,6 +29,16 @@ Measured engine behaviour this module relies on (LIGGGHTS-PUBLIC 3.8.0, Debian):
   :func:`complete_restarts`); one that fails to read makes the runner fall back to the previous.
 * ``fix move/mesh`` and ``fix mesh/surface`` store the mesh state in the restart file: a resumed
   rotating drum continues at the same angle (checked node by node against an unbroken run).
+* LIGGGHTS catches SIGTERM/SIGINT ("Writing restart on next occasion and quitting"): it writes
+  ``restart_forced_liggghts_<step>.data`` (a normal restart file) in the working directory at
+  the next step and exits 0; a second signal makes it quit without one.  The runner stops an
+  engine with exactly one SIGTERM (then SIGKILL after ``term_timeout``) and adopts the forced
+  restart as ``restart/drumlig.<step>.restart`` when it was written during rotation, so an
+  interrupted run resumes from the step it stopped at.  Guard stops use SIGKILL instead (no
+  restart of a blown-up state).  The engine runs with SIGPIPE ignored and PR_SET_PDEATHSIG, so
+  a runner killed by SIGKILL still leaves a forced restart (proved by the engine's own log).
+* Under ``mpirun`` the ranks sit in process groups of their own (mpirun forwards SIGTERM; a
+  SIGKILL escalation signals them directly).
 """
 
 from __future__ import annotations
@@ -73,6 +83,7 @@ __all__ = [
     "Runner",
     "ThermoParser",
     "ThermoRow",
+    "adopt_forced_restarts",
     "complete_restarts",
     "engine_command",
     "engine_version",
@@ -232,7 +243,13 @@ def _child_env() -> dict[str, str]:
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    """preexec_fn: ask Linux to SIGTERM the engine if the runner dies (even by SIGKILL)."""
+    """preexec_fn: ask Linux to SIGTERM the engine if the runner dies (even by SIGKILL), and
+    ignore SIGPIPE, so that the engine, which catches SIGTERM, can still write its forced
+    restart and exit although the runner's end of its output pipe is gone."""
+    try:
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+    except Exception:
+        pass
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
@@ -867,11 +884,16 @@ class Guards:
         rotation start (the engine's own ``thermo_modify lost error`` catches atoms leaving
         the box; this also catches decks run with ``lost ignore``).  Before rotation the count
         may legitimately change (insertion, fill-height correction) and is not checked.
+    min_atoms_fraction: stop at the first rotation row if the bed holds fewer than this
+        fraction of scene.toml's ``n_particles`` (measured: with ``processors 1 1 N`` and
+        pour-region slabs thinner than a particle, ``insert/pack`` inserts nothing, and the
+        empty drum would otherwise "finish"); ``None`` skips it.
     """
 
     ke_blowup_factor: float = 50.0
     fill_ke_factor: float | None = 5.0
     check_atoms: bool = True
+    min_atoms_fraction: float | None = 0.5
 
     def __post_init__(self) -> None:
         if not self.ke_blowup_factor > 0:
@@ -907,6 +929,9 @@ class Progress:
         return max(0.0, min(1.0, self.step / self.steps_total))
 
 
+_CAUGHT = "SIGINT/SIGTERM caught"
+_FORCED = "Forced restart written"
+FORCED_RE = re.compile(r"^restart_forced_liggghts_(\d+)\.data$")
 _ERROR_RE = re.compile(r"^\s*(ERROR(?: on proc \d+)?:.*)$")
 _MPI_SIGNAL_RE = re.compile(r"exited on signal (\d+)", re.I)
 
@@ -942,6 +967,9 @@ class RunMonitor:
         self.tail: deque[str] = deque(maxlen=tail)
         self.ref_atoms: int | None = None
         self.fill_bound = info.fill_ke_bound()
+        self.caught_signal = False  # the engine printed "SIGINT/SIGTERM caught"
+        self._forced_pending = False
+        self.forced_restarts: list[tuple[int, bool]] = []  # (step, rotating)
 
     @property
     def rotating(self) -> bool:
@@ -959,12 +987,21 @@ class RunMonitor:
         if m:
             self.mpi_signal = int(m.group(1))
         self.phase.feed_line(line)
+        if _CAUGHT in line:
+            self.caught_signal = True
+        if _FORCED in line:
+            self._forced_pending = True
         row = self.parser.feed(line)
         if row is None:
             return None, None
         self.rows_seen += 1
         self.last_row = row
-        if self.phase.update(row.step):
+        rotating = self.phase.update(row.step)
+        if self._forced_pending:
+            # LIGGGHTS prints the row of the step it wrote the forced restart at right after
+            self._forced_pending = False
+            self.forced_restarts.append((row.step, rotating))
+        if rotating:
             self.last_rotation_step = row.step
             if self.first_rot is None:
                 self.first_rot = (self.clock(), row.step)
@@ -982,6 +1019,14 @@ class RunMonitor:
         if rotating and g.check_atoms and atoms is not None:
             if self.ref_atoms is None:
                 self.ref_atoms = atoms
+                expected = info.n_particles
+                if g.min_atoms_fraction is not None and expected and atoms < g.min_atoms_fraction * expected:
+                    return (
+                        f"only {atoms} particles at rotation start ({where}), fewer than "
+                        f"min_atoms_fraction {g.min_atoms_fraction:g} x n_particles {expected}"
+                        " (did the fill insert? insert/pack inserts nothing in per-rank slabs"
+                        " thinner than a particle)"
+                    )
             elif atoms < self.ref_atoms:
                 return (
                     f"lost atoms: {self.ref_atoms - atoms} of {self.ref_atoms} particles left the"
@@ -1096,7 +1141,7 @@ def plan_run(
     if st.state in RESUMABLE_STATES or st.restarts:
         raise RunFolderError(
             f"{run_dir}: an earlier run is {st.state} at step {st.last_step} "
-            f"({st.reason or 'no reason recorded'}); pass resume to continue it or force to start over"
+            f"({st.reason or 'no reason recorded'}); resume it (--resume) or start over (--force)"
         )
     return RunPlan(run_dir, "fresh", FRESH_DECK, (), st, "fresh start")
 
@@ -1109,6 +1154,10 @@ def _clear_outputs(run_dir: Path) -> None:
             for entry in folder.iterdir():
                 if entry.is_file():
                     entry.unlink()
+    shutil.rmtree(run_dir / RESTART_DIR / "forced", ignore_errors=True)
+    for entry in run_dir.iterdir():
+        if FORCED_RE.match(entry.name):
+            entry.unlink()
     for name in ("stability.json", "stability.md"):
         with contextlib.suppress(FileNotFoundError):
             (run_dir / name).unlink()
@@ -1142,8 +1191,10 @@ class RunResult:
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """The runner got SIGINT/SIGTERM, stopped the engine and recorded ``interrupted``.
-    A KeyboardInterrupt, so batch loops stop too; ``resume`` continues the run."""
+    """The runner got SIGINT/SIGTERM (or the engine got one from elsewhere, e.g. scancel),
+    the engine stopped, and the run is recorded ``interrupted``.  A KeyboardInterrupt, so
+    batch loops stop too; ``resume`` continues the run, from the engine's forced restart
+    when it wrote one."""
 
     def __init__(self, run_dir: Path, signum: int, last_step: int | None) -> None:
         super().__init__(f"{run_dir}: interrupted by {signal.Signals(signum).name} at step {last_step}")
@@ -1171,10 +1222,6 @@ class Runner(abc.ABC):
 
     def state(self, run_dir: Path | str) -> RunState:
         return run_state(run_dir)
-
-
-class _StopRequest(Exception):
-    pass
 
 
 class LocalRunner(Runner):
@@ -1225,19 +1272,24 @@ class LocalRunner(Runner):
         ``resume`` nor ``force`` was given."""
         run_dir = Path(run_dir).resolve()
         info = load_run_info(run_dir)
-        engine = self.engine or find_engine()
         with _folder_lock(run_dir):
+            if not force and run_state(run_dir, _check_lock=False).state != "running":
+                adopt_forced_restarts(run_dir)
             plan = plan_run(run_dir, resume=resume, force=force, _check_lock=False)
             if plan.action == "skip":
                 return RunResult(run_dir, "done", plan.state.last_step, 0.0, skipped=True,
                                  note=plan.note)
+            engine = self.engine or find_engine()
             if force:
                 _clear_outputs(run_dir)
             for d in _output_dirs(info):
                 d.mkdir(parents=True, exist_ok=True)
             history = list(plan.state.record.get("history", []))
             if plan.state.record.get("state"):
-                history.append(_summary(plan.state.record))
+                # as found: a "running" record of a dead runner is summarised as killed
+                history.append(_summary({**plan.state.record, "state": plan.state.state,
+                                         "reason": plan.state.reason or plan.state.record.get("reason"),
+                                         "last_step": plan.state.last_step}))
             version = engine_version(engine)
             attempts: list[tuple[int, Path] | None] = (
                 list(plan.candidates[: 1 + self.max_restart_fallbacks])
@@ -1318,11 +1370,21 @@ class LocalRunner(Runner):
         proc: subprocess.Popen[bytes] | None = None
         old_handlers: dict[int, Any] = {}
 
+        def escalate() -> None:
+            if proc is not None and proc.poll() is None:
+                _kill_tree(proc, signal.SIGKILL)
+
         def on_signal(signum: int, frame: Any) -> None:
             if "signal" not in stop:
                 stop["signal"] = signum
                 if proc is not None:
-                    _signal_group(proc, signal.SIGTERM)
+                    # a serial LIGGGHTS writes a forced restart and quits; under mpirun the
+                    # ranks may note the signal and run on, hence the SIGKILL timer
+                    _kill_tree(proc, signal.SIGTERM)
+                    timer = threading.Timer(self.term_timeout, escalate)
+                    timer.daemon = True
+                    timer.start()
+                    stop["timer"] = timer
 
         screen = (run_dir / SCREEN_LOG).open("ab")
         try:
@@ -1346,7 +1408,11 @@ class LocalRunner(Runner):
             record["engine_pid_start"] = _proc_start_ticks(proc.pid)
             write_status(run_dir, record)
             if "signal" in stop:  # signal arrived while the engine was starting
-                _signal_group(proc, signal.SIGTERM)
+                _kill_tree(proc, signal.SIGTERM)
+                timer = threading.Timer(self.term_timeout, escalate)
+                timer.daemon = True
+                timer.start()
+                stop["timer"] = timer
 
             guard_reason: str | None = None
             last_write = time.monotonic()
@@ -1358,15 +1424,20 @@ class LocalRunner(Runner):
                 row, reason = monitor.feed(line)
                 if row is None:
                     continue
+                phase_before = record.get("phase")
                 if monitor.rotating:
                     record["last_step"] = row.step
                     record["phase"] = "rotating"
                 else:
                     record["fill_step"] = row.step
                     record["phase"] = "filling"
+                if record["phase"] != phase_before:
+                    last_write = -math.inf  # a phase change is written at once
                 if reason is not None:
+                    # SIGKILL: on SIGTERM LIGGGHTS would write a (forced) restart of the
+                    # blown-up state, which a later resume could pick up
                     guard_reason = reason
-                    _signal_group(proc, signal.SIGTERM)
+                    _kill_tree(proc, signal.SIGKILL)
                     break
                 if progress is not None:
                     progress(monitor.progress(row))
@@ -1375,19 +1446,38 @@ class LocalRunner(Runner):
                     record["wall_time_s"] = round(now - t_start, 3)
                     write_status(run_dir, record)
                     last_write = now
-            rc = self._wait(proc)
-            # drain whatever is left (after a guard stop or signal)
+            # drain what is left (after a signal: the forced-restart lines) and wait
             with contextlib.suppress(Exception):
-                rest = proc.stdout.read()
-                if rest:
-                    screen.write(rest)
-                    for line in rest.decode("utf-8", "replace").splitlines():
-                        monitor.feed(line)
+                for raw in iter(proc.stdout.readline, b""):
+                    screen.write(raw)
+                    if guard_reason is None:
+                        monitor.feed(raw.decode("utf-8", "replace"))
+                screen.flush()
+            rc = self._wait(proc)
         except BaseException as exc:
-            # callback error, KeyboardInterrupt outside the handler, ...: never leave the engine
+            # callback error or stop request (e.g. a campaign's), KeyboardInterrupt outside the
+            # handler, ...: never leave the engine.  SIGTERM lets a serial engine write its
+            # forced restart; drain its last lines so that the restart can be adopted.
             if proc is not None and proc.poll() is None:
-                _signal_group(proc, signal.SIGTERM)
-                self._wait(proc)
+                _kill_tree(proc, signal.SIGTERM)
+                timer = threading.Timer(self.term_timeout, escalate)
+                timer.daemon = True
+                timer.start()
+                try:
+                    with contextlib.suppress(Exception):
+                        assert proc.stdout is not None
+                        for raw in iter(proc.stdout.readline, b""):
+                            screen.write(raw)
+                            monitor.feed(raw.decode("utf-8", "replace"))
+                    self._wait(proc)
+                finally:
+                    timer.cancel()
+                if monitor.last_rotation_step is not None:
+                    record["last_step"] = monitor.last_rotation_step
+                for step, rotating in monitor.forced_restarts:
+                    with contextlib.suppress(OSError):
+                        if _adopt_forced(run_dir, step, rotating):
+                            record["forced_restart"] = step
             if not isinstance(exc, EngineError):
                 record.update(state="interrupted", end_time=_now(),
                               reason=f"runner stopped by {type(exc).__name__}: {exc}",
@@ -1399,11 +1489,17 @@ class LocalRunner(Runner):
             screen.close()
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
+            if "timer" in stop:
+                stop["timer"].cancel()
 
         wall = round(time.monotonic() - t_start, 3)
-        if monitor.last_rotation_step is not None:
+        if guard_reason is None and monitor.last_rotation_step is not None:
             record["last_step"] = monitor.last_rotation_step
         record.update(exit_status=rc, end_time=_now(), wall_time_s=wall)
+        if guard_reason is None:
+            for step, rotating in monitor.forced_restarts:
+                if _adopt_forced(run_dir, step, rotating):
+                    record["forced_restart"] = step
         last_step = record.get("last_step")
 
         if "signal" in stop:
@@ -1412,6 +1508,14 @@ class LocalRunner(Runner):
                           reason=f"interrupted by {signal.Signals(signum).name} at step {last_step}")
             write_status(run_dir, record)
             raise RunInterrupted(run_dir, signum, last_step)
+
+        if guard_reason is None and monitor.caught_signal:
+            # someone else (a campaign, scancel, an admin) sent the engine SIGTERM/SIGINT
+            reason = (f"engine stopped by SIGINT/SIGTERM from outside the runner at step "
+                      f"{last_step}; resume continues it")
+            record.update(state="interrupted", reason=reason)
+            write_status(run_dir, record)
+            raise RunInterrupted(run_dir, signal.SIGTERM, last_step)
 
         if guard_reason is not None:
             record.update(state="failed", reason=guard_reason)
@@ -1458,7 +1562,7 @@ class LocalRunner(Runner):
         try:
             return proc.wait(timeout=self.term_timeout)
         except subprocess.TimeoutExpired:
-            _signal_group(proc, signal.SIGKILL)
+            _kill_tree(proc, signal.SIGKILL)
             return proc.wait()
 
 
@@ -1469,12 +1573,100 @@ class _RestartUnreadable(Exception):
         self.history = history
 
 
-def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
-    """Signal the engine's whole process group (mpirun and its ranks)."""
-    with contextlib.suppress(ProcessLookupError, PermissionError):
+def _descendants(pid: int) -> list[int]:
+    """Process ids below ``pid`` (from /proc): MPI ranks sit in process groups of their own,
+    so signalling mpirun's group does not reach them."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{name}/stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(name))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _kill_tree(proc: subprocess.Popen[bytes], sig: int) -> None:
+    """Signal the engine's process group and every descendant (mpirun and its ranks).
+    For SIGTERM mpirun forwards the signal itself; ranks are signalled directly only for
+    SIGKILL, so that no rank sees SIGTERM twice (LIGGGHTS then quits without its forced
+    restart)."""
+    below = _descendants(proc.pid) if sig == signal.SIGKILL else []
+    # exactly one signal to the leader: a second SIGTERM makes LIGGGHTS "force quit"
+    # without writing its forced restart
+    try:
         os.killpg(proc.pid, sig)
-    with contextlib.suppress(ProcessLookupError, OSError):
-        proc.send_signal(sig)
+    except (ProcessLookupError, PermissionError):
+        with contextlib.suppress(ProcessLookupError, OSError):
+            proc.send_signal(sig)
+    for pid in below:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, sig)
+
+
+def _adopt_forced(run_dir: Path, step: int, rotating: bool) -> bool:
+    """Move ``restart_forced_liggghts_<step>.data`` (written by LIGGGHTS when it catches
+    SIGTERM/SIGINT) to ``restart/drumlig.<step>.restart`` if it was written during rotation;
+    a filling-phase one (resume.lmp cannot continue a fill) goes to ``restart/forced/``."""
+    src = run_dir / f"restart_forced_liggghts_{step}.data"
+    if not src.is_file() or src.stat().st_size == 0:
+        return False
+    if rotating:
+        dst = run_dir / RESTART_DIR / f"drumlig.{step}.restart"
+        if not dst.exists():
+            dst.parent.mkdir(exist_ok=True)
+            os.replace(src, dst)
+            return True
+    aside = run_dir / RESTART_DIR / "forced"
+    aside.mkdir(parents=True, exist_ok=True)
+    os.replace(src, aside / src.name)
+    return False
+
+
+def adopt_forced_restarts(run_dir: Path | str) -> list[int]:
+    """Adopt forced restarts a dead runner left behind (its engine caught the SIGTERM sent
+    when the runner died and wrote ``restart_forced_liggghts_<step>.data``).
+
+    Evidence that such a file is complete comes from the engine's own log file of the last
+    session (``-log`` in the recorded command, flushed when the engine exits): the line
+    ``Forced restart written`` followed by the thermo row of that step.  Adopted steps are
+    recorded as seen in ``status.json``; files without evidence are left alone."""
+    run_dir = Path(run_dir)
+    forced = [f for f in run_dir.iterdir() if FORCED_RE.match(f.name)] if run_dir.is_dir() else []
+    if not forced:
+        return []
+    rec = read_status(run_dir) or {}
+    cmd = rec.get("command") or []
+    log_name = cmd[cmd.index("-log") + 1] if "-log" in cmd[:-1] else "log.liggghts"
+    try:
+        info = load_run_info(run_dir)
+        text = (run_dir / log_name).read_text(errors="replace")
+    except Exception:
+        return []
+    monitor = RunMonitor(info, Guards(), resumed_from=rec.get("start_step") if rec.get("resumed_from") else None)
+    for line in text.splitlines():
+        monitor.feed(line)
+    adopted = []
+    for step, rotating in monitor.forced_restarts:
+        if _adopt_forced(run_dir, step, rotating):
+            adopted.append(step)
+    if adopted and rec:
+        rec["last_step"] = max([s for s in (rec.get("last_step"),) if s is not None] + adopted)
+        rec["forced_restart"] = max(adopted)
+        write_status(run_dir, rec)
+    return adopted
 
 
 def _signame(num: int) -> str:

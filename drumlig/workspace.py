@@ -97,12 +97,14 @@ def _deck_context(scene: Scene, d: Derived, meshes: WallMeshes, created: str) ->
         "rolling_model": " rolling_friction cdt" if n.rolling_friction > 0 else "",
         "tangential_damping": "" if damped_tangent else " tangential_damping off",
         "columns": " ".join(scene.output.dump_columns),
+        "min_slab": 3 * 2 * scene.particles.radius_max,
         "class_seeds": _class_seeds(d),
         "fill_region": {
             "outer": scene.geometry.drum_radius - margin,
             "inner": scene.geometry.pipe_radius + margin,
             "z0": z0,
             "z1": z1,
+            "column": scene.geometry.pipe_radius + 2 * scene.particles.radius_max,
             # A pour region must keep some height inside the drum.
             "ceiling": scene.geometry.drum_radius - margin - 2 * scene.particles.radius_max,
         },

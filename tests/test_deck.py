@@ -49,7 +49,7 @@ def test_only_what_the_scene_needs():
 def test_resume_deck_reads_the_restart_and_skips_the_fill():
     _, resume = deck_texts(small_scene())
     assert "read_restart ${restart_file}" in resume
-    assert "insert/pack" not in resume and "create_box" not in resume
+    assert "all insert/pack" not in resume and "create_box" not in resume
 
 
 def test_missing_value_is_a_template_error(tmp_path):

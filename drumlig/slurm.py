@@ -1,0 +1,431 @@
+"""Submit a folder of runs to SLURM as one job array, and read the jobs' state back.
+
+:func:`submit` writes ``<runs>/.slurm/<timestamp>/`` holding
+
+* ``runs.txt``  -- the list file: line i+1 is the run folder of array index i,
+* ``job.sbatch`` -- ``templates/slurm.sbatch.j2`` rendered (a user template folder may
+  override it; ``{% extends "drumlig/slurm.sbatch.j2" %}`` reaches the package's),
+* ``logs/<job>_<index>.out`` -- each task's output, once it ran,
+* ``submission.json`` -- what was submitted, with the job id,
+
+calls ``sbatch --parsable job.sbatch`` and records the job id and array index in each run
+folder's ``slurm.json`` (written atomically; earlier submissions kept under ``history``).
+Each task ``cd``s into its folder and runs ``drumlig run <folder> --np N --quiet --resume``
+with the interpreter that submitted (drumlig itself calls mpirun when N > 1; inside the allocation
+Open MPI picks up the task count).
+
+:func:`slurm_state` is the hook ``drumlig status`` calls: the SLURM state of a submitted run
+(``squeue``, else ``sacct``), or ``None`` for a run never submitted.  Nothing here prints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as _dt
+import json
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import deck
+from .errors import ConfigError, EngineError, RunFolderError
+
+__all__ = [
+    "ACTIVE_STATES",
+    "SLURM_DIR",
+    "SLURM_FILE",
+    "SlurmJobState",
+    "SlurmOptions",
+    "Submission",
+    "prepare",
+    "read_slurm_record",
+    "render_sbatch",
+    "slurm_job_state",
+    "slurm_state",
+    "submit",
+]
+
+SLURM_FILE = "slurm.json"
+SLURM_DIR = ".slurm"
+TEMPLATE = "slurm.sbatch.j2"
+LIST_FILE = "runs.txt"
+SCRIPT_FILE = "job.sbatch"
+#: Job states in which SLURM still owns the task (a run in one of them is not submitted again).
+ACTIVE_STATES = ("PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "REQUEUED", "REQUEUE_HOLD",
+                 "REQUEUE_FED", "RESIZING", "SUSPENDED", "STAGE_OUT", "SIGNALING", "STOPPED")
+_TIME_RE = re.compile(r"^(\d+-)?\d{1,3}(:\d{2}){0,2}$|^\d+-\d{1,2}$")
+
+
+@dataclass(frozen=True)
+class SlurmOptions:
+    """What one submission asks of SLURM.
+
+    ``np`` ranks per run (``--ntasks``, on one node); ``time`` per task (``--time``:
+    ``MM``, ``HH:MM:SS``, ``D-HH:MM:SS``, ...); ``partition``/``account`` when given;
+    ``max_parallel`` caps the tasks running at once (``--array=0-N%max``);
+    ``sbatch_options`` are extra raw ``#SBATCH`` words (``"--mem=4G"``); ``templates`` a
+    user template folder; ``drumlig_command`` the words that start drumlig on the nodes
+    (default: this interpreter, ``-m drumlig``); ``environment`` variables exported in the
+    script; ``retry_failed`` also submits runs that failed earlier."""
+
+    np: int = 1
+    time: str = "02:00:00"
+    partition: str | None = None
+    account: str | None = None
+    job_name: str = "drumlig"
+    max_parallel: int | None = None
+    sbatch_options: tuple[str, ...] = ()
+    templates: str | Path | None = None
+    drumlig_command: tuple[str, ...] | None = None
+    environment: dict[str, str] = field(default_factory=dict)
+    retry_failed: bool = False
+
+    def validate(self) -> None:
+        if self.np < 1:
+            raise ConfigError(f"--np must be >= 1, got {self.np}")
+        if not _TIME_RE.match(self.time):
+            raise ConfigError(f"--time {self.time!r} is not a SLURM time (MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM:SS)")
+        if self.max_parallel is not None and self.max_parallel < 1:
+            raise ConfigError(f"--max-parallel must be >= 1, got {self.max_parallel}")
+        for name in ("partition", "account", "job_name"):
+            value = getattr(self, name)
+            if value is not None and not re.fullmatch(r"[A-Za-z0-9_.,+-]+", value):
+                raise ConfigError(f"--{name.replace('_', '-')} {value!r} may hold only letters, digits and _.,+-")
+        for option in self.sbatch_options:
+            if not option.startswith("-") or "\n" in option:
+                raise ConfigError(f"sbatch option {option!r} must be one --key=value word")
+
+
+@dataclass(frozen=True)
+class Submission:
+    """One job array: its folder, script, list file, runs (array index = position) and
+    job id (``None`` until submitted); ``left`` are the runs not submitted, with why."""
+
+    folder: Path
+    script: Path
+    list_file: Path
+    runs: tuple[Path, ...]
+    job_id: str | None = None
+    left: tuple[tuple[Path, str], ...] = ()
+
+
+# ---------------------------------------------------------------------------------------
+# choosing and rendering
+# ---------------------------------------------------------------------------------------
+
+
+def _campaign_dir(root: Path) -> Path:
+    """A folder of runs is its own campaign folder; a single run folder uses its parent."""
+    from .workspace import SCENE_FILE
+
+    return root.parent if (root / SCENE_FILE).is_file() else root
+
+
+def runs_to_submit(root: str | Path, retry_failed: bool = False) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """``(runs to submit, [(run, why not), ...])``: pending and resumable runs
+    (:func:`drumlig.campaign.plan_many`) less those SLURM still holds from an earlier
+    submission (:data:`ACTIVE_STATES`)."""
+    from .campaign import plan_many
+
+    todo, left = plan_many(root, retry_failed=retry_failed)  # leaves out runs SLURM holds
+    return [run_dir for run_dir, _resume in todo], [(o.run_dir, o.reason) for o in left]
+
+
+def _drumlig_words(options: SlurmOptions) -> list[str]:
+    if options.drumlig_command:
+        return list(options.drumlig_command)
+    return [sys.executable, "-m", "drumlig"]
+
+
+def _context(runs: Sequence[Path], folder: Path, options: SlurmOptions, created: str) -> dict[str, Any]:
+    list_file = folder / LIST_FILE
+    words = _drumlig_words(options) + ["run"]
+    # --resume: a requeued task, or a run submitted again after a kill, continues from its
+    # last complete restart; a pending run starts fresh either way.
+    run_command = shlex.join(words) + ' "$RUN" ' + shlex.join(["--np", str(options.np), "--quiet", "--resume"])
+    array = f"0-{len(runs) - 1}" + (f"%{options.max_parallel}" if options.max_parallel else "")
+    return {
+        "campaign": str(folder.parent.parent),
+        "created": created,
+        "n_runs": len(runs),
+        "runs": [str(r) for r in runs],
+        "array": array,
+        "job_name": options.job_name,
+        "np": options.np,
+        "time": options.time,
+        "partition": options.partition,
+        "account": options.account,
+        "max_parallel": options.max_parallel,
+        "sbatch_options": list(options.sbatch_options),
+        "log_dir": str(folder / "logs"),
+        "list_file": str(list_file),
+        "list_file_q": shlex.quote(str(list_file)),
+        "environment": {k: shlex.quote(str(v)) for k, v in options.environment.items()},
+        "drumlig": shlex.join(_drumlig_words(options)),
+        "run_command": run_command,
+    }
+
+
+def render_sbatch(runs: Sequence[Path], folder: Path, options: SlurmOptions, created: str = "") -> str:
+    """The text of ``job.sbatch`` for ``runs`` (array index i = ``runs[i]``) in ``folder``."""
+    if not runs:
+        raise RunFolderError("no runs to put in a job array")
+    options.validate()
+    return deck.render(TEMPLATE, _context([Path(r) for r in runs], Path(folder), options, created), options.templates)
+
+
+def _new_folder(campaign: Path, now: _dt.datetime) -> Path:
+    base = campaign / SLURM_DIR
+    base.mkdir(parents=True, exist_ok=True)
+    stamp = now.strftime("%Y%m%dT%H%M%S")
+    for i in range(1000):
+        folder = base / (stamp if i == 0 else f"{stamp}-{i}")
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            continue
+        return folder
+    raise RunFolderError(f"cannot make a new submission folder under {base}")
+
+
+def prepare(root: str | Path, options: SlurmOptions) -> Submission:
+    """Write the submission folder (list file, script, logs folder) for the pending runs of
+    ``root`` without submitting.  Raises :class:`RunFolderError` when nothing is pending."""
+    options.validate()
+    root = Path(root).resolve()
+    runs, left = runs_to_submit(root, options.retry_failed)
+    if not runs:
+        why = "; ".join(f"{p.name}: {r}" for p, r in left[:5]) or "no run folders"
+        raise RunFolderError(f"nothing to submit under {str(root)!r} ({why}{'; ...' if len(left) > 5 else ''})")
+    now = _dt.datetime.now(_dt.timezone.utc).astimezone()
+    created = now.isoformat(timespec="seconds")
+    folder = _new_folder(_campaign_dir(root), now)
+    try:
+        text = render_sbatch(runs, folder, options, created)
+        (folder / "logs").mkdir()
+        (folder / LIST_FILE).write_text("".join(f"{r}\n" for r in runs))
+        script = folder / SCRIPT_FILE
+        script.write_text(text)
+        script.chmod(0o755)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return Submission(folder, script, folder / LIST_FILE, tuple(runs), None, tuple(left))
+
+
+# ---------------------------------------------------------------------------------------
+# submitting
+# ---------------------------------------------------------------------------------------
+
+
+def _tool(name: str) -> str:
+    found = shutil.which(name)
+    if found is None:
+        raise EngineError(f"{name} not found: SLURM's client tools are not installed here "
+                          "(apt-get install slurm-client, or submit from a login node)")
+    return found
+
+
+def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, sort_keys=True, default=str)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def read_slurm_record(run_dir: str | Path) -> dict[str, Any] | None:
+    """A run folder's ``slurm.json``, or ``None`` (never submitted, or unreadable)."""
+    try:
+        return json.loads((Path(run_dir) / SLURM_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def submit(root: str | Path, options: SlurmOptions, *, sbatch: str = "sbatch") -> Submission:
+    """Submit every pending or resumable run of ``root`` (a folder of runs, or one run folder)
+    as one SLURM job array and record the job in each run's ``slurm.json``.
+
+    Raises :class:`RunFolderError` when nothing is pending, :class:`EngineError` when
+    ``sbatch`` is missing or refuses the job (its message included); the submission folder
+    is kept either way, for inspection."""
+    exe = _tool(sbatch)
+    sub = prepare(root, options)
+    try:
+        proc = subprocess.run([exe, "--parsable", str(sub.script)], cwd=sub.folder, capture_output=True,
+                              text=True, timeout=120, check=False)
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise EngineError(f"sbatch could not run: {exc}") from None
+    out = proc.stdout.strip()
+    if proc.returncode != 0 or not out:
+        msg = (proc.stderr.strip() or out or f"exit status {proc.returncode}").splitlines()
+        raise EngineError(f"sbatch refused {sub.script}: {' '.join(msg)[:500]}")
+    job_id = out.splitlines()[-1].split(";")[0].strip()
+    if not job_id.isdigit():
+        raise EngineError(f"sbatch --parsable printed {out!r}, not a job id")
+    submitted = _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
+    for index, run_dir in enumerate(sub.runs):
+        record = {
+            "job_id": job_id,
+            "array_index": index,
+            "task_id": f"{job_id}_{index}",
+            "submitted": submitted,
+            "submission": str(sub.folder),
+            "script": str(sub.script),
+            "log": str(sub.folder / "logs" / f"{job_id}_{index}.out"),
+            "np": options.np,
+            "partition": options.partition,
+            "time": options.time,
+            "slurm_conf": os.environ.get("SLURM_CONF"),
+        }
+        previous = read_slurm_record(run_dir)
+        if previous:
+            record["history"] = list(previous.pop("history", [])) + [previous]
+        _write_json_atomic(run_dir / SLURM_FILE, record)
+    _write_json_atomic(sub.folder / "submission.json", {
+        "job_id": job_id, "submitted": submitted, "runs": [str(r) for r in sub.runs],
+        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
+        "left": [[str(p), why] for p, why in sub.left],
+    })
+    return dataclasses.replace(sub, job_id=job_id)
+
+
+# ---------------------------------------------------------------------------------------
+# state
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SlurmJobState:
+    """The SLURM side of a submitted run: ``state`` as SLURM names it (``PENDING``,
+    ``RUNNING``, ``COMPLETED``, ``FAILED``, ``CANCELLED``, ``TIMEOUT``, ...) or ``UNKNOWN``
+    when neither squeue nor sacct knows the task any more; ``source`` says which told."""
+
+    job_id: str
+    array_index: int
+    state: str
+    source: str
+    reason: str = ""
+
+    @property
+    def task_id(self) -> str:
+        return f"{self.job_id}_{self.array_index}"
+
+
+_CACHE_SECONDS = 3.0
+_cache: dict[tuple[str, str | None], tuple[float, dict[int, tuple[str, str]] | None, str]] = {}
+
+
+def _expand_indices(spec: str) -> list[int]:
+    """``0-3,5`` (or ``[0-3%2]``) -> [0, 1, 2, 3, 5]."""
+    spec = spec.strip("[]").split("%")[0]
+    out: list[int] = []
+    for part in spec.split(","):
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out += range(int(a), int(b) + 1)
+        elif part.strip():
+            out.append(int(part))
+    return out
+
+
+def _parse_tasks(lines: Sequence[str], job_id: str) -> dict[int, tuple[str, str]]:
+    """``{array index: (STATE, reason)}`` from ``squeue -o %i|%T|%r`` or ``sacct -o
+    JobID,State`` lines (a pending array may still be one line: ``42_[0-3%2]``)."""
+    tasks: dict[int, tuple[str, str]] = {}
+    for line in lines:
+        parts = line.strip().split("|")
+        if len(parts) < 2:
+            continue
+        words = parts[1].split()
+        ident, state = parts[0].strip(), words[0] if words else "UNKNOWN"
+        reason = parts[2].strip() if len(parts) > 2 else ""
+        m = re.fullmatch(rf"{job_id}_(\d+|\[[^\]]*\])", ident)
+        if not m:
+            continue
+        try:
+            for i in _expand_indices(m.group(1)):
+                tasks.setdefault(i, (state, reason))
+        except ValueError:
+            continue
+    return tasks
+
+
+def _query(job_id: str, slurm_conf: str | None = None) -> tuple[dict[int, tuple[str, str]] | None, str]:
+    """``({array index: (STATE, source)}, why none)`` for the tasks of ``job_id``: squeue
+    (jobs SLURM still holds), else sacct (accounting); ``None`` if neither tool answers.
+    ``slurm_conf`` (recorded at submission) is used when ``$SLURM_CONF`` is not set."""
+    now = time.monotonic()
+    key = (job_id, os.environ.get("SLURM_CONF") or slurm_conf)
+    hit = _cache.get(key)
+    if hit is not None and now - hit[0] < _CACHE_SECONDS:
+        return hit[1], hit[2]
+    env = dict(os.environ)
+    if not env.get("SLURM_CONF") and slurm_conf and Path(slurm_conf).is_file():
+        env["SLURM_CONF"] = slurm_conf
+    result: dict[int, tuple[str, str]] | None = None
+    errors: list[str] = []
+    for tool, args in (("squeue", ["-h", "-t", "all", "-j", job_id, "-o", "%i|%T|%r"]),
+                       ("sacct", ["-n", "-X", "-P", "-j", job_id, "-o", "JobID,State"])):
+        exe = shutil.which(tool)
+        if exe is None:
+            errors.append(f"no {tool}")
+            continue
+        try:
+            p = subprocess.run([exe, *args], capture_output=True, text=True, timeout=20, env=env, check=False)
+        except (OSError, subprocess.SubprocessError) as exc:
+            errors.append(f"{tool}: {exc}")
+            continue
+        if p.returncode != 0:
+            # squeue exits 1 for a job id it no longer knows; that is not an error of the tool
+            text = (p.stderr.strip() or f"exit {p.returncode}").splitlines()[-1]
+            if "Invalid job id" in text:
+                result = result if result is not None else {}
+            errors.append(f"{tool}: {text}")
+            continue
+        found = {i: (s, tool) for i, (s, _r) in _parse_tasks(p.stdout.splitlines(), job_id).items()}
+        result = found
+        if found:
+            break
+    why = "; ".join(errors) if result is None else "no longer known to squeue/sacct"
+    _cache[key] = (now, result, why)
+    return result, why
+
+
+def slurm_job_state(run_dir: str | Path) -> SlurmJobState | None:
+    """The SLURM state of the latest submission of ``run_dir`` (``None``: never submitted)."""
+    rec = read_slurm_record(run_dir)
+    if not rec or "job_id" not in rec:
+        return None
+    job_id, index = str(rec["job_id"]), int(rec.get("array_index", 0))
+    tasks, why = _query(job_id, rec.get("slurm_conf"))
+    if tasks is not None and index in tasks:
+        state, source = tasks[index]
+        return SlurmJobState(job_id, index, state, source)
+    return SlurmJobState(job_id, index, "UNKNOWN", "none", why)
+
+
+def slurm_state(run_dir: str | Path) -> str | None:
+    """The hook ``drumlig status`` calls: ``"<job>_<index> <STATE>"`` for a submitted run
+    (e.g. ``"42_0 RUNNING"``), ``None`` for one never submitted."""
+    st = slurm_job_state(run_dir)
+    if st is None:
+        return None
+    return f"{st.task_id} {st.state}" + (f" ({st.reason})" if st.state == "UNKNOWN" and st.reason else "")
