@@ -430,29 +430,65 @@ def run(path, np_, jobs, force_cores, retry_failed, resume, force, quiet) -> Non
     from .runner import LocalRunner
 
     check_cores(1, np_, force_cores)
-    bar = None
+    with _RunBar(quiet) as bar:
+        result = LocalRunner().run(path, np=np_, resume=resume, force=force, progress=bar.update)
+    _echo_run_result(result)
 
-    def progress(p) -> None:
-        nonlocal bar
-        if quiet:
+
+class _RunBar:
+    """A tqdm bar over one run's steps (filling, then rotating); nothing when quiet."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bar = None
+
+    def update(self, p) -> None:
+        if self.quiet:
             return
         from tqdm import tqdm
 
-        if bar is None:
-            bar = tqdm(total=p.steps_total, unit="step", file=sys.stderr, dynamic_ncols=True, leave=False)
+        if self.bar is None:
+            self.bar = tqdm(total=p.steps_total, unit="step", file=sys.stderr, dynamic_ncols=True, leave=False)
         if p.phase == "rotating":
-            bar.set_description_str("rotating", refresh=False)
-            bar.update(max(0, p.step - bar.n))
+            self.bar.set_description_str("rotating", refresh=False)
+            self.bar.update(max(0, p.step - self.bar.n))
         else:
-            bar.set_description_str(f"filling ({p.atoms} beads)")
+            self.bar.set_description_str(f"filling ({p.atoms} beads)")
 
-    try:
-        result = LocalRunner().run(path, np=np_, resume=resume, force=force, progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
+    def __enter__(self) -> "_RunBar":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _echo_run_result(result) -> None:
+    from .runner import read_status
+
     click.echo(f"{result.run_dir}: {'already done' if result.skipped else 'done'} at step {result.last_step}"
                + ("" if result.skipped else f" in {_human_seconds(result.wall_time)}"))
+    for warning in (read_status(result.run_dir) or {}).get("stability_warnings", []):
+        click.echo(f"  warning: {warning}")
+    if not result.skipped:
+        click.echo(f"  stability report: {Path(result.run_dir) / 'stability.md'}")
+
+
+@cli.command()
+@click.option("--out", default="runs", show_default=True, type=click.Path(file_okay=False), help="Folder of run folders.")
+@click.option("--np", "np_", default=1, show_default=True, type=click.IntRange(min=1), help="MPI ranks.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def demo(out, np_, quiet) -> None:
+    """Render, run and analyse the small scene (Rd 5 cm, ~200 beads, one revolution) in OUT/demo."""
+    from .demo import run_demo
+
+    with _RunBar(quiet) as bar:
+        result = run_demo(out, np=np_, progress=bar.update)
+    from .runner import read_status
+
+    for warning in (read_status(result.run_dir) or {}).get("stability_warnings", []):
+        click.echo(f"  stability warning: {warning}")
+    _echo_run(result)
 
 
 @cli.command()

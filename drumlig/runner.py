@@ -67,7 +67,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from drumlig.errors import ConfigError, EngineError, RunFolderError
+from drumlig.errors import ConfigError, DrumligError, EngineError, RunFolderError
 
 __all__ = [
     "ENGINE_ENV",
@@ -1526,6 +1526,7 @@ class LocalRunner(Runner):
             if monitor.rotating and last_step is not None and last_step >= info.steps_total:
                 record.update(state="done", reason=None)
                 write_status(run_dir, record)
+                _write_stability_report(run_dir)
                 return RunResult(run_dir, "done", last_step, wall,
                                  resumed_from=cand[0] if cand else None, command=tuple(cmd),
                                  note=note)
@@ -1680,3 +1681,16 @@ def _summary(rec: dict[str, Any]) -> dict[str, Any]:
     keys = ("state", "reason", "start_time", "end_time", "start_step", "last_step",
             "resumed_from", "exit_status", "wall_time_s", "np", "engine_version")
     return {k: rec.get(k) for k in keys}
+
+
+def _write_stability_report(run_dir: Path) -> None:
+    """``stability.json``/``.md`` of a finished run; its failed criteria go to the status."""
+    from .stability import stability_report
+
+    try:
+        report = stability_report(run_dir)
+    except DrumligError as exc:  # a report that cannot be made must not fail a finished run
+        report = {"warnings": [f"stability report failed: {exc}"]}
+    record = read_status(run_dir) or {}
+    record["stability_warnings"] = report["warnings"]
+    write_status(run_dir, record)

@@ -353,6 +353,7 @@ def stability_report(
             warnings.append(f"full dumps hold {natoms[0]} atoms, fewer than the "
                             f"{at['at_rotation_start']} at rotation start")
     report["overlaps"] = ov
+    report["settling"] = _settling(run_dir, derived, inputs, output, d_mean, warnings, notes)
     report["warnings"] = warnings
     report["notes"] = notes
     report["ok"] = not warnings
@@ -425,6 +426,10 @@ def _markdown(r: dict[str, Any]) -> str:
                        ("beyond_plates", "centres beyond plates")):
         if key in ov:
             lines.append(f"| {label} | {ov[key]} | 0 |")
+    st = r.get("settling", {})
+    if st.get("surface") is not None:
+        lines.append(f"| settled surface - h0 (h0 = {st['h0']:.4g} m) | {st['surface'] - st['h0']:+.3g} m "
+                     f"({st['error_over_diameter']:+.2f} d) | 1 d |")
     if ov.get("timesteps"):
         lines += ["", f"Overlaps from full dumps at timesteps {', '.join(map(str, ov['timesteps']))}."]
     if r["warnings"]:
@@ -432,3 +437,29 @@ def _markdown(r: dict[str, Any]) -> str:
     if r["notes"]:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in r["notes"]]
     return "\n".join(lines) + "\n"
+
+
+def _settling(run_dir: Path, derived: dict, inputs: dict, output: dict, d_mean: float,
+              warnings: list[str], notes: list[str]) -> dict[str, Any]:
+    """The settled bed's surface (:func:`drumlig.bed.surface_height`) against the target h0."""
+    from drumlig.bed import surface_height
+    from drumlig.dump import read_frames
+
+    files = sorted(run_dir.glob(output.get("settled_dumps", "dumps/settled_*.bin")))
+    if not files:
+        notes.append("no settled-bed dump: fill height unchecked")
+        return {"ok": None}
+    frame = next(read_frames(files[-1:], columns=output.get("dump_columns")), None)
+    if frame is None or frame.natoms == 0:
+        warnings.append("the settled bed is empty")
+        return {"ok": False, "n_particles": 0}
+    geometry = inputs.get("geometry") or {}
+    surface = surface_height(frame["y"], frame["radius"], float(geometry["drum_radius"]),
+                             float(derived["pipe_radius"]), float(geometry["drum_length"]))
+    h0 = float(derived["h0"])
+    result = {"n_particles": frame.natoms, "surface": surface, "h0": h0,
+              "error_over_diameter": (surface - h0) / d_mean}
+    result["ok"] = abs(surface - h0) <= d_mean
+    if not result["ok"]:
+        warnings.append(f"settled surface at {surface:.4g} m is more than a diameter from h0 = {h0:.4g} m")
+    return result

@@ -219,3 +219,13 @@ def test_report_on_real_hand_run(tmp_path):
     # soft beads (kn 2000 N/m): overlaps are real but below a tenth of a diameter
     assert 0 < ov["pair_max_fraction"] < 0.1
     assert (run_dir / "stability.json").is_file() and (run_dir / "stability.md").is_file()
+
+
+def test_settling_check_on_the_small_run(small_run):
+    from drumlig.stability import stability_report
+
+    report = stability_report(small_run, write=False)
+    settling = report["settling"]
+    assert settling["ok"] is True
+    assert abs(settling["surface"] - settling["h0"]) < 0.008
+    assert settling["n_particles"] > 100
