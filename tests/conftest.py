@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from drumlig.scene import Fill, Numerics, small_scene
+from drumlig.scene import Fill, Numerics, Output, small_scene
 from drumlig.workspace import render_run
 
 
@@ -41,7 +41,8 @@ def small_run(tmp_path_factory, mesh_cache) -> Path:
     return run
 
 
-def settle_only(beta: float, out: Path, cache: Path) -> Path:
+def settle_only(beta: float, out: Path, cache: Path, mesh_dumps: bool = False) -> Path:
     """The small scene at ``beta``, rendered with a token rotation (the fill is what counts)."""
     numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.02, transient_revolutions=0.0)
-    return render_run(small_scene(fill=Fill(beta=beta), numerics=numerics), out, mesh_cache=cache)
+    scene = small_scene(fill=Fill(beta=beta), numerics=numerics, output=Output(mesh_dumps=mesh_dumps))
+    return render_run(scene, out, mesh_cache=cache)

@@ -58,7 +58,8 @@ def test_collision_matches_the_spring_dashpot_formulas(kind):
 
 def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
     betas = (-0.5, 0.5, 1.5)
-    runs = [settle_only(beta, tmp_path, mesh_cache) for beta in betas]
+    # One of them also dumps the wall meshes (VTK for ParaView).
+    runs = [settle_only(beta, tmp_path, mesh_cache, mesh_dumps=beta > 1) for beta in betas]
     with cf.ThreadPoolExecutor(2) as pool:
         results = list(pool.map(run_engine, runs))
     for beta, run, proc in zip(betas, runs, results):
@@ -70,3 +71,7 @@ def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
                                  record.derived["pipe_radius"], geometry["drum_length"])
         h0 = record.derived["h0"]
         assert abs(surface - h0) < record.derived["diameter_mean"], (beta, surface, h0)
+        walls = sorted(run.glob("dumps/walls_*.vtk"))
+        assert bool(walls) == (beta > 1)
+        if walls:
+            assert walls[0].read_text().count("POLYDATA") == 1
