@@ -75,6 +75,7 @@ import pandas as pd
 from . import __version__
 from .dump import FrameIndex, list_frames, read_frame
 from .errors import AnalysisError, ConfigError, DrumligError, DumpError, RunFolderError
+from .files import plain
 from .fields.ring import RingAverage, RingField, free_fall_speed
 from .fields.section import SectionField
 from .fields.voxel import DEFAULT_VOXEL_FRACTION
@@ -578,27 +579,8 @@ def cache_key(record: RunRecord, resolved: dict[str, Any], dumps: dict[str, list
         "dumps": dumps if dumps is not None else _dump_files(record),
         "drumlig": __version__,
     }
-    text = json.dumps(_jsonable(payload), sort_keys=True, separators=(",", ":"))
+    text = json.dumps(plain(payload), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _jsonable(obj: Any) -> Any:
-    """Plain JSON types, recursively: numpy scalars to Python, NaN/inf to None, tuples to lists."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def _read_json(path: Path) -> Any:
@@ -771,7 +753,7 @@ def _repose(section: SectionField, pipe_radius: float) -> dict[str, Any]:
 
 def _options_record(record, opts, resolved, plan: _Plan, key, dumps, extra) -> dict[str, Any]:
     inputs, d = record.inputs, record.derived
-    return _jsonable(
+    return plain(
         {
             "key": key,
             "drumlig": __version__,
@@ -826,7 +808,7 @@ def _publish_results(result: RunAnalysis, record: RunRecord, resolved: dict[str,
         _write_figures(tmp, result, record)
         _write_vtk(tmp, result, record, resolved, last_frame)
         result.record["timings_s"]["outputs"] = time.perf_counter() - t0
-        (tmp / FILES["options"]).write_text(json.dumps(_jsonable(result.record), indent=1, sort_keys=True))
+        (tmp / FILES["options"]).write_text(json.dumps(plain(result.record), indent=1, sort_keys=True))
         _swap(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -837,14 +819,14 @@ def _write_tables(folder: Path, r: RunAnalysis) -> None:
     r.profile.to_csv(folder / FILES["profile"], index=False)
     r.per_revolution.to_csv(folder / FILES["per_revolution"], index=False)
     r.section.to_csv(folder / FILES["section"], index=False)
-    (folder / FILES["zones"]).write_text(json.dumps(_jsonable(r.zones.as_dict()), indent=1))
+    (folder / FILES["zones"]).write_text(json.dumps(plain(r.zones.as_dict()), indent=1))
     if r.regime is not None:
         regime = r.regime.as_dict()
     else:
         regime = {"regime": None, "rule": None, "reason": r.regime_error, "evidence": {},
                   "thresholds": r.options.regime.as_dict()}
-    (folder / FILES["regime"]).write_text(json.dumps(_jsonable(regime), indent=1))
-    (folder / FILES["repose"]).write_text(json.dumps(_jsonable(r.repose), indent=1))
+    (folder / FILES["regime"]).write_text(json.dumps(plain(regime), indent=1))
+    (folder / FILES["repose"]).write_text(json.dumps(plain(r.repose), indent=1))
 
 
 def _title(run: dict[str, Any], call: RegimeCall | None) -> str:

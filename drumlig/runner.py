@@ -68,6 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from drumlig.errors import ConfigError, DrumligError, EngineError, RunFolderError
+from drumlig.files import write_json_atomic
 
 __all__ = [
     "ENGINE_ENV",
@@ -308,34 +309,13 @@ SceneTables = dict[str, dict[str, Any]]
 _TABLES = ("run", "inputs", "derived", "output", "meshes")
 
 
-def _read_scene_plain(run_dir: Path) -> SceneTables:
-    import tomllib
-
-    path = run_dir / "scene.toml"
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise RunFolderError(f"{run_dir}: no scene.toml (not a run folder?)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RunFolderError(f"{path}: not valid TOML: {exc}") from None
-    return {t: dict(data.get(t, {}) or {}) for t in _TABLES}
-
-
 def _read_scene(run_dir: Path) -> SceneTables:
     """The tables of a run folder's ``scene.toml`` (``run``, ``inputs``, ``derived``,
-    ``output``, ``meshes``), through :func:`drumlig.scene.load_run` when that module exists."""
-    try:
-        from drumlig.scene import load_run  # the lead's module
-    except ImportError:
-        return _read_scene_plain(run_dir)
-    if not (run_dir / "scene.toml").is_file():
-        raise RunFolderError(f"{run_dir}: no scene.toml (not a run folder?)")
-    try:
-        run = load_run(run_dir)
-    except KeyError as exc:  # a scene.toml without one of the lead's tables
-        raise RunFolderError(f"{run_dir}/scene.toml: no [{exc.args[0]}] table") from None
-    return {t: dict(getattr(run, t, None) or {}) for t in _TABLES}
+    ``output``, ``meshes``)."""
+    from drumlig.workspace import RunRecord
+
+    run = RunRecord.load(run_dir)
+    return {t: dict(getattr(run, t) or {}) for t in _TABLES}
 
 
 # indirection so tests (and odd folders) can swap the reader
@@ -527,20 +507,8 @@ def read_status(run_dir: Path | str) -> dict[str, Any] | None:
 
 
 def write_status(run_dir: Path | str, record: dict[str, Any]) -> None:
-    """Write ``status.json`` atomically (temporary file in the folder, then ``os.replace``)."""
-    run_dir = Path(run_dir)
-    fd, tmp = tempfile.mkstemp(prefix=".status.", suffix=".tmp", dir=run_dir)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(record, fh, indent=2, sort_keys=True, default=str)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, run_dir / STATUS_FILE)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """Write ``status.json`` atomically."""
+    write_json_atomic(Path(run_dir) / STATUS_FILE, record)
 
 
 def _proc_start_ticks(pid: int) -> int | None:

@@ -23,7 +23,8 @@ import numpy as np
 from . import __version__
 from .contact import GLASS, MIXING_RULES, PLEXIGLASS, Material, PairContact, pair_contact
 from .contact import collision_time_for_mass, sphere_mass
-from .errors import ConfigError, RunFolderError
+from .errors import ConfigError
+from .files import plain
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -217,7 +218,7 @@ class Scene:
     # -- identity ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Inputs as nested plain types (TOML/JSON ready)."""
-        return _plain(dataclasses.asdict(self))
+        return plain(dataclasses.asdict(self))
 
     @property
     def id(self) -> str:
@@ -413,7 +414,7 @@ class Derived:
     seeds: dict[str, int]
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(dataclasses.asdict(self))
+        return plain(dataclasses.asdict(self))
 
 
 def _steps(time: float, dt: float) -> int:
@@ -526,17 +527,6 @@ def _derive(s: Scene) -> Derived:
 # ---------------------------------------------------------------------------------------
 
 
-def _plain(value: Any) -> Any:
-    """Tuples to lists, numpy scalars to Python, recursively (TOML/JSON-ready)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _field_default(f: dataclasses.Field) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default
@@ -613,13 +603,6 @@ def _scene_from_dict(data: Mapping[str, Any]) -> Scene:
 def environment_versions() -> dict[str, str]:
     """Versions recorded beside every render."""
     return {"drumlig": __version__, "python": sys.version.split()[0], "numpy": np.__version__}
-
-
-def load_run(run_dir: str | Path) -> "RunRecord":
-    """Read a run folder's ``scene.toml``."""
-    from .workspace import RunRecord  # the run-folder layout lives there
-
-    return RunRecord.load(run_dir)
 
 
 def small_scene(**overrides: Any) -> Scene:

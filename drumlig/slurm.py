@@ -20,7 +20,6 @@ Open MPI picks up the task count).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as _dt
 import json
@@ -30,13 +29,13 @@ import shlex
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .files import write_json_atomic
 from . import deck
 from .errors import ConfigError, EngineError, RunFolderError
 
@@ -236,21 +235,6 @@ def _tool(name: str) -> str:
     return found
 
 
-def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, sort_keys=True, default=str)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def read_slurm_record(run_dir: str | Path) -> dict[str, Any] | None:
     """A run folder's ``slurm.json``, or ``None`` (never submitted, or unreadable)."""
     try:
@@ -298,8 +282,8 @@ def submit(root: str | Path, options: SlurmOptions, *, sbatch: str = "sbatch") -
         previous = read_slurm_record(run_dir)
         if previous:
             record["history"] = list(previous.pop("history", [])) + [previous]
-        _write_json_atomic(run_dir / SLURM_FILE, record)
-    _write_json_atomic(sub.folder / "submission.json", {
+        write_json_atomic(run_dir / SLURM_FILE, record)
+    write_json_atomic(sub.folder / "submission.json", {
         "job_id": job_id, "submitted": submitted, "runs": [str(r) for r in sub.runs],
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
         "left": [[str(p), why] for p, why in sub.left],

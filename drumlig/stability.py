@@ -33,14 +33,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from drumlig.errors import ConfigError, DumpError
+from drumlig.files import plain, write_atomic
 from drumlig.runner import (
     RunInfo,
     ThermoRow,
@@ -358,39 +357,13 @@ def stability_report(
     report["notes"] = notes
     report["ok"] = not warnings
     if write:
-        _write_atomic(run_dir / REPORT_JSON, json.dumps(_plain(report), indent=2, sort_keys=True) + "\n")
-        _write_atomic(run_dir / REPORT_MD, _markdown(report))
+        write_atomic(run_dir / REPORT_JSON, json.dumps(plain(report), indent=2, sort_keys=True, default=str) + "\n")
+        write_atomic(run_dir / REPORT_MD, _markdown(report))
     return report
 
 
 _LABEL = {"pair": "particle-particle", "drum": "particle-drum", "pipe": "particle-pipe",
           "plates": "particle-end-plate"}
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def _fmt(v: Any, pct: bool = False) -> str:

@@ -232,7 +232,13 @@ class RunRecord:
         file = path / SCENE_FILE
         if not file.is_file():
             raise RunFolderError(f"{str(path)!r} is not a run folder (no {SCENE_FILE})")
-        data = tomllib.loads(file.read_text())
+        try:
+            data = tomllib.loads(file.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise RunFolderError(f"{str(file)!r} is not valid TOML: {exc}") from None
+        missing = [t for t in ("run", "inputs", "derived", "output") if t not in data]
+        if missing:
+            raise RunFolderError(f"{str(file)!r} has no [{missing[0]}] table")
         return cls(path, data["run"], data["inputs"], data["derived"], data["output"], data.get("meshes", {}))
 
 

@@ -178,7 +178,7 @@ def test_cache_force_and_option_change(real, count_compute):
     assert (real / "analysis" / "options.json").stat().st_mtime_ns == stamp
     pd.testing.assert_frame_equal(again.profile, first.profile, check_dtype=False)
     assert again.regime.regime == first.regime.regime
-    assert analysis._jsonable(again.zones.as_dict()) == analysis._jsonable(first.zones.as_dict())
+    assert analysis.plain(again.zones.as_dict()) == analysis.plain(first.zones.as_dict())
     assert again.summary()["zone1_peak"] == pytest.approx(first.summary()["zone1_peak"])
 
     forced = analyse_run(real, force=True)
