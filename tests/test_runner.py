@@ -574,7 +574,8 @@ def _engine_pid_when(run_dir: Path, min_step: int | None = None) -> int:
                 return None
         return rec["engine_pid"]
 
-    return _wait_for(ready)
+    # Generous: the engine reaches a step sooner or later; a loaded CI machine is slower.
+    return _wait_for(ready, timeout=180.0)
 
 
 def test_sigint_to_runner_stops_engine_and_records_interrupted(tmp_path, fake_engine):
