@@ -992,8 +992,9 @@ class RunMonitor:
                     return (
                         f"only {atoms} particles at rotation start ({where}), fewer than "
                         f"min_atoms_fraction {g.min_atoms_fraction:g} x n_particles {expected}"
-                        " (did the fill insert? insert/pack inserts nothing in per-rank slabs"
-                        " thinner than a particle)"
+                        " (beads escaped the walls during the fill, e.g. a time step too large,"
+                        " or insert/pack placed none: it inserts nothing in per-rank slabs"
+                        " thinner than a bead)"
                     )
             elif atoms < self.ref_atoms:
                 return (
