@@ -38,8 +38,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .files import read_toml, tomllib
 from .errors import ConfigError, DrumligError, RunFolderError
-from .scene import Scene, bed_area, tomllib
+from .scene import Scene, bed_area
 
 __all__ = [
     "DEFAULT_COST_MODEL",
@@ -222,12 +223,7 @@ def grid_from_toml(path: str | Path) -> list[GridPoint]:
     Each table uses the sections of ``scene.toml``'s ``[inputs]`` and is laid over the base
     scene (the CLI's other options): what a table leaves out keeps the base value."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"grid file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"grid file {str(path)!r} is not valid TOML: {exc}") from None
+    data = read_toml(path, "grid file")
     key = "scene" if "scene" in data else "scenes" if "scenes" in data else None
     if key is None or not isinstance(data[key], list) or not data[key]:
         raise ConfigError(f"grid file {str(path)!r} must hold a list of scene tables ([[scene]] ...)")

@@ -11,11 +11,19 @@ import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 
 def plain(value: Any, nonfinite: Any = None) -> Any:
@@ -59,3 +67,14 @@ def write_atomic(path: str | Path, text: str, mode: int = 0o644) -> None:
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """``data`` as indented, key-sorted JSON, replaced atomically."""
     write_atomic(path, json.dumps(plain(data), indent=2, sort_keys=True, default=str) + "\n")
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
+    """A TOML file's tables; a missing or malformed file is a one-line :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {str(path)!r} is not valid TOML: {exc}") from None

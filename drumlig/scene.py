@@ -24,12 +24,7 @@ from . import __version__
 from .contact import GLASS, MIXING_RULES, PLEXIGLASS, Material, PairContact, pair_contact
 from .contact import collision_time_for_mass, sphere_mass
 from .errors import ConfigError
-from .files import plain
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from .files import plain, read_toml
 
 G = 9.81  # m/s^2, the value the paper's Froude numbers use
 
@@ -253,13 +248,7 @@ class Scene:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "Scene":
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"scene file {str(path)!r} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"scene file {str(path)!r} is not valid TOML: {exc}") from None
+        data = read_toml(path, "scene file")
         return cls.from_dict(data.get("inputs", data))
 
 

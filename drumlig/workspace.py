@@ -27,7 +27,8 @@ import tomli_w
 from . import deck
 from .errors import RunFolderError
 from .mesh import WallMeshes, cached_stl, wall_meshes
-from .scene import G, Derived, Scene, environment_versions, tomllib
+from .files import tomllib
+from .scene import G, Derived, Scene, environment_versions
 
 SCENE_FILE = "scene.toml"
 DECK_FILE = "deck.lmp"
