@@ -133,6 +133,10 @@ def _opt_positive(value: Any, name: str, unit: str = "m") -> None:
         raise ConfigError(f"{name} must be a positive length in {unit}, got {value!r}")
 
 
+#: Default of :attr:`AnalysisOptions.packing_every` (see docs/analysis.md for its measured cost).
+PACKING_EVERY = 1
+
+
 @dataclass(frozen=True)
 class AnalysisOptions:
     """Every choice of an analysis; recorded (asked and resolved) beside every result.
@@ -142,6 +146,9 @@ class AnalysisOptions:
     voxel_size : float or None
         Voxel edge for the ring packing, m. None: ``DEFAULT_VOXEL_FRACTION`` (0.2) times the
         run's mean particle radius (0.8 mm for 4 mm beads).
+    packing_every : int
+        Voxel packing on every k-th ring frame of a revolution only (velocities use every
+        frame); the voxels are most of an analysis' cost (see ``bench/bench_analysis.py``).
     revolutions : int or None
         Most complete revolutions to average, the first ones after the skip (None: all).
     skip : float or None
@@ -162,6 +169,7 @@ class AnalysisOptions:
     """
 
     voxel_size: float | None = None
+    packing_every: int = PACKING_EVERY
     revolutions: int | None = None
     skip: float | None = None
     ring_width: float | None = None
@@ -173,6 +181,8 @@ class AnalysisOptions:
 
     def __post_init__(self) -> None:
         _opt_positive(self.voxel_size, "voxel_size")
+        if not (isinstance(self.packing_every, int) and self.packing_every >= 1):
+            raise ConfigError(f"packing_every must be an integer >= 1, got {self.packing_every!r}")
         _opt_positive(self.ring_width, "ring_width")
         _opt_positive(self.section_cell, "section_cell")
         r = self.revolutions
@@ -231,6 +241,7 @@ class AnalysisOptions:
         return {
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
+            "packing_every": int(self.packing_every),
             "revolutions": self.revolutions,
             "skip": float(skip),
             "ring_width": float(width),
@@ -506,7 +517,8 @@ class _RingPass(_FramePass):
             resolved["voxel_size"],
             speed_scale=free_fall_speed(float(record.inputs["geometry"]["drum_radius"])),
         )
-        self.average = RingAverage(field_, float(d["omega"]), plan.t_start, period=plan.period)
+        self.average = RingAverage(field_, float(d["omega"]), plan.t_start, period=plan.period,
+                                   packing_every=resolved.get("packing_every", 1))
 
     def prepare(self) -> None:
         self.average.prepare()

@@ -378,3 +378,26 @@ def test_section_lifecycle_and_errors():
     empty = SectionField(0.2, 0.01, (0.0, 0.02)).compute(np.zeros((0, 3)), np.zeros((0, 3)), [])
     with pytest.raises(AnalysisError):
         empty.angle_of_repose()
+
+
+def test_ring_average_packing_every_uses_only_those_frames():
+    """With packing_every=2 the packing of a revolution is the mean over frames 0, 2, 4, ...;
+    velocities still use every frame."""
+    rf = RingField(0.02, 0.008, (0.0, 0.04), voxel_size=0.0016, speed_scale=1.0)
+    rng = np.random.default_rng(7)
+    frames = []
+    for k in range(4):  # a different number of beads in each frame: packing differs per frame
+        n = 20 + 30 * k
+        theta = rng.uniform(0, 2 * np.pi, n)
+        rho = rng.uniform(0.024, 0.025, n)
+        pos = np.column_stack([rho * np.cos(theta), rho * np.sin(theta), rng.uniform(0.01, 0.03, n)])
+        frames.append((float(k), pos, np.zeros((n, 3)) + [0.0, 0.0, 0.1 * (k + 1)], np.full(n, 0.001)))
+    every = RingAverage(rf, omega=2 * np.pi / 10.0, t_start=0.0, packing_every=2).run(frames)
+    packings = [RingField(0.02, 0.008, (0.0, 0.04), voxel_size=0.0016, speed_scale=1.0).compute(p, v, r).packing
+                for _, p, v, r in frames]
+    np.testing.assert_allclose(every.per_revolution["packing"], (packings[0] + packings[2]) / 2, rtol=1e-12)
+    assert not np.allclose((packings[0] + packings[2]) / 2, np.mean(packings, axis=0))
+    all_frames = RingAverage(rf, omega=2 * np.pi / 10.0, t_start=0.0).run(frames)
+    np.testing.assert_allclose(every.per_revolution["speed"], all_frames.per_revolution["speed"])
+    with pytest.raises(ConfigError, match="packing_every"):
+        RingAverage(rf, omega=1.0, t_start=0.0, packing_every=0)

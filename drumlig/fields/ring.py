@@ -208,8 +208,11 @@ class RingField:
         return np.where(inside, self.angular_bin(x, y), -1)
 
     # ------------------------------------------------------------------ compute
-    def compute(self, positions, velocities, radii=None) -> "RingField":
-        """Bin one frame. ``positions``, ``velocities``: (N, 3); ``radii``: (N,) or a scalar."""
+    def compute(self, positions, velocities, radii=None, *, packing: bool | None = None) -> "RingField":
+        """Bin one frame. ``positions``, ``velocities``: (N, 3); ``radii``: (N,) or a scalar.
+
+        ``packing=False`` skips the voxel packing for this frame only (a field built with
+        ``packing=True``; :class:`RingAverage` uses it for ``packing_every``)."""
         pos = _as_points(positions, "positions")
         vel = _as_points(velocities, "velocities")
         if vel.shape != pos.shape:
@@ -221,7 +224,8 @@ class RingField:
                 rad = np.full(len(pos), float(rad))
             if rad.shape != (len(pos),):
                 raise AnalysisError(f"radii must have shape ({len(pos)},), got {rad.shape}")
-        if self.with_packing and rad is None:
+        do_packing = self.with_packing if packing is None else (self.with_packing and bool(packing))
+        if do_packing and rad is None:
             raise AnalysisError("the packing needs the particle radii (or build with packing=False)")
 
         nb = self.n_bins
@@ -257,7 +261,7 @@ class RingField:
             "v_theta_sum": np.bincount(k, weights=v_theta, minlength=nb),
             "v_rho_sum": np.bincount(k, weights=v_rho, minlength=nb),
         }
-        if self.with_packing:
+        if do_packing:
             h = self.voxel_size if self.voxel_size is not None else default_voxel_size(rad)
             self._voxel_used = h
             if len(idx) and np.any(rad[idx] > 0):
@@ -400,6 +404,10 @@ class RingAverage:
         End of the transient (s): frames before are ignored.
     period : float, optional
         Averaging window (s); ``2 pi / omega`` (one revolution) when omega given and period None.
+    packing_every : int
+        Compute the voxel packing on every k-th frame of a revolution only (the first, the
+        (k+1)-th, ...); velocities use every frame. The packing of a revolution is the mean
+        over the frames it was computed on.
 
     Use: ``prepare()``, ``accumulate(time, positions, velocities, radii)`` per frame,
     ``conclude()``; or ``run(frames)``. Results: ``per_revolution``, ``profile`` (DataFrames).
@@ -407,7 +415,8 @@ class RingAverage:
     the last frame afterwards.
     """
 
-    def __init__(self, ring_field: RingField, omega: float, t_start: float, period: float | None = None):
+    def __init__(self, ring_field: RingField, omega: float, t_start: float, period: float | None = None,
+                 packing_every: int = 1):
         if not isinstance(ring_field, RingField):
             raise ConfigError(f"ring_field must be a RingField, got {type(ring_field).__name__}")
         self.ring_field = ring_field
@@ -419,6 +428,9 @@ class RingAverage:
         if not math.isfinite(self.t_start):
             raise ConfigError(f"t_start must be finite, got {t_start!r}")
         self.period = 2.0 * math.pi / self.omega if period is None else _positive(period, "period")
+        if not (isinstance(packing_every, (int, np.integer)) and packing_every >= 1):
+            raise ConfigError(f"packing_every must be an integer >= 1, got {packing_every!r}")
+        self.packing_every = int(packing_every)
         self._acc: dict[int, dict[str, np.ndarray]] | None = None
         self._per_rev: pd.DataFrame | None = None
         self._profile: pd.DataFrame | None = None
@@ -428,7 +440,8 @@ class RingAverage:
     def params(self) -> dict:
         p = dict(self.ring_field.params)
         p.update(
-            {"omega": self.omega, "period": self.period, "t_start": self.t_start, "std_ddof": 1}
+            {"omega": self.omega, "period": self.period, "t_start": self.t_start, "std_ddof": 1,
+             "packing_every": self.packing_every}
         )
         return p
 
@@ -455,8 +468,7 @@ class RingAverage:
         if rev is None:
             self.n_ignored += 1
             return self
-        rf = self.ring_field.compute(positions, velocities, radii)
-        nb = rf.n_bins
+        nb = self.ring_field.n_bins
         acc = self._acc.setdefault(
             rev,
             {
@@ -466,15 +478,19 @@ class RingAverage:
                 "v_theta_sum": np.zeros(nb),
                 "v_rho_sum": np.zeros(nb),
                 "packing": np.zeros(nb),
+                "n_packing": 0,
             },
         )
+        with_packing = self.ring_field.with_packing and acc["n_frames"] % self.packing_every == 0
+        rf = self.ring_field.compute(positions, velocities, radii, packing=with_packing)
         acc["n_frames"] += 1
         acc["count"] += rf.count
         acc["speed_sum"] += rf.speed_sum
         acc["v_theta_sum"] += rf.v_theta_sum
         acc["v_rho_sum"] += rf.v_rho_sum
-        if rf.with_packing:
+        if with_packing:
             acc["packing"] += rf.packing
+            acc["n_packing"] += 1
         self._per_rev = None
         self._profile = None
         return self
@@ -531,7 +547,7 @@ class RingAverage:
                         "speed_scaled": speed / rf.speed_scale,
                         "v_theta": cw(a["v_theta_sum"]),
                         "v_rho": cw(a["v_rho_sum"]),
-                        "packing": a["packing"] / nf if rf.with_packing else np.full(nb, np.nan),
+                        "packing": a["packing"] / a["n_packing"] if a["n_packing"] else np.full(nb, np.nan),
                         "n_frames": nf,
                     }
                 )
