@@ -3,6 +3,7 @@ LIGGGHTS runs of small hand-written decks (``@pytest.mark.engine``)."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -992,11 +993,17 @@ def test_engine_two_ranks_interrupt_and_resume(tmp_path):
 @needs_engine
 def test_engine_lead_small_scene_kill_and_resume(tmp_path):
     """drumlig.workspace.render_run on the small scene: SIGKILL the runner during rotation,
-    resume, and check dumps and the drum angle after the resume."""
-    workspace = pytest.importorskip("drumlig.workspace")
-    from drumlig.scene import small_scene
+    resume, and check the dumps and the stability report after the resume.
 
-    run_dir = workspace.render_run(small_scene(), tmp_path / "runs", mesh_cache=tmp_path / "meshes")
+    The walls are made 12x stiffer than the paper's (stiffness_scale) so that the report's
+    overlap criterion (1 % of d) can pass: with the paper's soft walls it cannot (4.4 % at the
+    drum in the small scene)."""
+    workspace = pytest.importorskip("drumlig.workspace")
+    from drumlig.scene import Numerics, small_scene
+
+    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.6, transient_revolutions=0.0,
+                        stiffness_scale=12.0)
+    run_dir = workspace.render_run(small_scene(numerics=numerics), tmp_path / "runs", mesh_cache=tmp_path / "meshes")
     info = runner.load_run_info(run_dir)
     proc = subprocess.Popen(_runner_script(run_dir, None), cwd=Path(__file__).resolve().parents[1])
     pid = _engine_pid_when(run_dir, min_step=info.restart_every + 2 * info.thermo_every)
@@ -1016,3 +1023,7 @@ def test_engine_lead_small_scene_kill_and_resume(tmp_path):
     for p in sorted((run_dir / "dumps").glob("full_*.bin")):
         assert len(list_frames(p, columns=cols)) == 1
     assert run_state(run_dir).state == "done"
+    report = json.loads((run_dir / "stability.json").read_text())
+    assert report["ok"], report["warnings"]
+    assert report["atoms"]["lost"] == 0 and report["settling"]["ok"]
+    assert report["overlaps"]["drum_max_fraction"] < 0.01
