@@ -75,3 +75,25 @@ def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
         assert bool(walls) == (beta > 1)
         if walls:
             assert walls[0].read_text().count("POLYDATA") == 1
+
+
+def test_fill_is_measured_beside_the_pipe(tmp_path, mesh_cache):
+    """A big pipe pokes out of the target bed: beads resting on it stand above h0 + 2 d long
+    before the bed does. The pour must keep going (it once stopped there, and a 0.1 m C0 drum
+    settled at -0.0145 m for h0 = +0.015 m)."""
+    from drumlig.scene import Fill, Geometry, Numerics, small_scene
+    from drumlig.workspace import render_run
+
+    scene = small_scene(
+        geometry=Geometry(drum_radius=0.1, drum_length=0.08, config="C0", ratio=10 / 3),
+        fill=Fill(beta=0.5),
+        numerics=Numerics(mesh_size=0.01, settle_time=0.2, revolutions=0.01, transient_revolutions=0.0),
+    )
+    d = scene.derive()
+    assert d.pipe_radius + 0.9 * d.radius_mean > d.pour_top_target  # the case this test is about
+    run = render_run(scene, tmp_path, mesh_cache=mesh_cache)
+    proc = run_engine(run)
+    assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]
+    bed = frames(run, "dumps/settled_*.bin")[0]
+    surface = surface_height(bed["y"], bed["radius"], 0.1, d.pipe_radius, 0.08)
+    assert abs(surface - d.h0) < d.diameter_mean, (surface, d.h0)
