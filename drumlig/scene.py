@@ -375,7 +375,6 @@ class Derived:
     particle_wall: PairContact
     tc_min: float
     tc_min_pair: str
-    kn_radius_spread: float
     dt: float
     pour_first_bottom: float
     pour_gap: float
@@ -383,7 +382,6 @@ class Derived:
     pour_volume_fraction: float
     pour_stage_steps: int
     pour_max_stages: int
-    trim_height: float
     settle_steps: int
     rotation_start_step: int
     steps_per_revolution: int
@@ -488,9 +486,7 @@ def _derive(s: Scene) -> Derived:
         particle_wall=pw,
         tc_min=tc_min,
         tc_min_pair=tc_pair,
-        kn_radius_spread=p.spread,
         dt=dt,
-        trim_height=h0,
         settle_steps=settle_steps,
         rotation_start_step=0,
         steps_per_revolution=steps_per_rev,

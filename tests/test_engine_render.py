@@ -35,7 +35,7 @@ def test_small_scene_runs_without_loss_and_the_drum_turns(small_run):
     last = full[-1]
     x, y, vx, vy = last["x"], last["y"], last["vx"], last["vy"]
     rho = np.hypot(x, y)
-    wall = rho > record.inputs["geometry"]["drum_radius"] - 2 * record.derived["diameter_mean"] / 2 * 2
+    wall = rho > record.inputs["geometry"]["drum_radius"] - 2 * record.derived["diameter_mean"]
     v_theta = (x * vy - y * vx) / rho
     rim = record.derived["omega"] * record.inputs["geometry"]["drum_radius"]
     assert 0.5 * rim < v_theta[wall].mean() < 1.05 * rim
