@@ -18,9 +18,9 @@
   skipped and interrupted/killed ones resumed, so a killed campaign picks up where it
   stopped; one failure does not stop the others, and every failure is returned with its
   reason.  Progress goes to a callback (the CLI draws it); nothing here prints.
-* **Presets** -- :data:`NUMERICS_PRESETS` maps a fidelity name to :class:`~drumlig.scene.Numerics`
-  overrides (only ``"standard"`` = the defaults, for now); :func:`numerics_preset` applies one
-  below the user's explicit options.
+
+Fidelity presets (``--fidelity``) live in :mod:`drumlig.fidelity`; the ``build`` callable applies
+them.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ from .scene import Scene, bed_area
 __all__ = [
     "DEFAULT_COST_MODEL",
     "MEASUREMENTS",
-    "NUMERICS_PRESETS",
     "CampaignEvent",
     "CampaignStop",
     "CampaignResult",
@@ -64,7 +63,6 @@ __all__ = [
     "estimate_fill",
     "grid_from_toml",
     "loop_samples",
-    "numerics_preset",
     "parse_names",
     "parse_values",
     "plan_many",
@@ -73,29 +71,6 @@ __all__ = [
     "scene_from_table",
     "sweep",
 ]
-
-# ---------------------------------------------------------------------------------------
-# Numerics presets (the hook for a later --fidelity draft|standard|paper)
-# ---------------------------------------------------------------------------------------
-
-#: Named numerics presets: fidelity name -> overrides of :class:`~drumlig.scene.Numerics`
-#: fields.  Only ``"standard"`` (the defaults) exists for now; add ``"draft"``, ``"paper"``
-#: here and ``drumlig sweep --fidelity`` offers them.
-NUMERICS_PRESETS: dict[str, dict[str, Any]] = {
-    "standard": {},
-}
-
-
-def numerics_preset(name: str, explicit: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The numerics overrides of preset ``name`` with the ``explicit`` (non-None) values on top.
-
-    Raises :class:`ConfigError` for an unknown preset name."""
-    if name not in NUMERICS_PRESETS:
-        raise ConfigError(f"--fidelity {name!r} is unknown; allowed: {', '.join(NUMERICS_PRESETS)}")
-    merged = dict(NUMERICS_PRESETS[name])
-    merged.update({k: v for k, v in (explicit or {}).items() if v is not None})
-    return merged
-
 
 # ---------------------------------------------------------------------------------------
 # Grid

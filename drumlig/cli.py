@@ -14,7 +14,12 @@ from typing import Any
 import click
 
 from .errors import ConfigError, DrumligError
+from .fidelity import DEFAULT_FIDELITY, FIDELITIES, apply_fidelity
 from .scene import CONFIGS, ENDS, Geometry, Motion, Scene, small_scene
+
+FIDELITY_HELP = ("Fidelity preset, applied before the options below: "
+                 + "; ".join(f"{f.name}: {f.summary}" for f in FIDELITIES.values())
+                 + " (measured error and cost: docs/fidelity.md).")
 
 
 def _fail(message: str) -> None:
@@ -41,13 +46,17 @@ def scene_from_options(
     spread: float | None = None,
     ends: str | None = None,
     numerics: dict[str, Any] | None = None,
+    fidelity: str | None = None,
 ) -> Scene:
-    """A scene from a file (or the defaults, or the small scene) with the options applied."""
+    """A scene from a file (or the defaults, or the small scene), then the fidelity preset, then
+    the explicit options."""
     if fr is not None and rpm is not None:
         raise ConfigError("give either --fr or --rpm, not both")
     if cfg is not None and ratio is not None:
         raise ConfigError("give either --cfg or --ratio, not both")
     scene = Scene.from_toml(scene_file) if scene_file else (small_scene() if small else Scene())
+    if fidelity is not None:
+        scene = apply_fidelity(scene, fidelity)
     g = scene.geometry
     if cfg is not None:
         g = Geometry.from_config(cfg, drum_radius=g.drum_radius, drum_length=g.drum_length, ends=g.ends)
@@ -87,6 +96,7 @@ def cli() -> None:
 @click.option("--radius", type=float, help="Mean particle radius, m (paper 0.004).")
 @click.option("--spread", type=float, help="Relative half-width of the uniform radius spread (paper 0.1).")
 @click.option("--ends", type=str, help=f"Drum ends: {' or '.join(ENDS)}.")
+@click.option("--fidelity", type=str, help=FIDELITY_HELP)
 @click.option("--dt-fraction", type=float, help="Time step as a fraction of the smallest contact time (default 0.1).")
 @click.option("--stiffness-scale", type=float, help="Factor on both Young's moduli (default 1).")
 @click.option("--mixing-rule", type=str, help="Friction mixing: mean (paper) or min_angle (Yade's code).")
@@ -100,7 +110,7 @@ def cli() -> None:
 @click.option("--templates", type=click.Path(file_okay=False), help="User template folder overriding the package's.")
 @click.option("--force", is_flag=True, help="Replace an existing run folder without results; admit an unsafe time step.")
 def render(scene_file, small, fr, rpm, beta, cfg, ratio, drum_radius, drum_length, radius, spread, ends,
-           dt_fraction, stiffness_scale, mixing_rule, rolling_friction, revolutions, settle_time, mesh_size,
+           fidelity, dt_fraction, stiffness_scale, mixing_rule, rolling_friction, revolutions, settle_time, mesh_size,
            seed, out, name, templates, force) -> None:
     """Write a run folder: deck, resume deck, meshes and scene.toml with every derived number."""
     from .workspace import render_run
@@ -110,6 +120,7 @@ def render(scene_file, small, fr, rpm, beta, cfg, ratio, drum_radius, drum_lengt
         numerics={"dt_fraction": dt_fraction, "stiffness_scale": stiffness_scale, "mixing_rule": mixing_rule,
                   "rolling_friction": rolling_friction, "revolutions": revolutions, "settle_time": settle_time,
                   "mesh_size": mesh_size, "seed": seed},
+        fidelity=fidelity,
     )
     path = render_run(scene, out, name=name, force=force, templates=templates)
     d = scene.derive()
@@ -245,7 +256,7 @@ def _human_seconds(seconds: float) -> str:
 @click.option("--radius", type=float, help="Mean particle radius, m.")
 @click.option("--spread", type=float, help="Relative half-width of the radius spread.")
 @click.option("--ends", type=str, help=f"Drum ends: {' or '.join(ENDS)}.")
-@click.option("--fidelity", default="standard", show_default=True, help="Named numerics preset (drumlig.campaign.NUMERICS_PRESETS); explicit options override it.")
+@click.option("--fidelity", default=DEFAULT_FIDELITY, show_default=True, help=FIDELITY_HELP)
 @click.option("--dt-fraction", type=float, help="Time step as a fraction of the smallest contact time.")
 @click.option("--stiffness-scale", type=float, help="Factor on both Young's moduli.")
 @click.option("--mixing-rule", type=str, help="Friction mixing: mean or min_angle.")
@@ -269,12 +280,13 @@ def sweep(grid_file, scene_file, small, fr, rpm, beta, cfg, ratio, drum_radius, 
     """
     from . import campaign
 
-    numerics = campaign.numerics_preset(fidelity, {
+    numerics = {
         "dt_fraction": dt_fraction, "stiffness_scale": stiffness_scale, "mixing_rule": mixing_rule,
         "rolling_friction": rolling_friction, "revolutions": revolutions, "settle_time": settle_time,
-        "mesh_size": mesh_size, "seed": seed})
+        "mesh_size": mesh_size, "seed": seed}
+    apply_fidelity(Scene(), fidelity)  # an unknown name is one error, not one skip per point
     fixed = dict(scene_file=scene_file, small=small, drum_radius=drum_radius, drum_length=drum_length,
-                 radius=radius, spread=spread, ends=ends, numerics=numerics)
+                 radius=radius, spread=spread, ends=ends, numerics=numerics, fidelity=fidelity)
     axes = {"cfg": campaign.parse_names(cfg, "--cfg", CONFIGS) if cfg else None,
             "ratio": campaign.parse_values(ratio, "--ratio") if ratio else None,
             "fr": campaign.parse_values(fr, "--fr") if fr else None,

@@ -23,7 +23,6 @@ from drumlig.campaign import (
     estimate_fill,
     grid_from_toml,
     loop_samples,
-    numerics_preset,
     parse_names,
     parse_values,
     run_cost,
@@ -127,13 +126,6 @@ numerics = { revolutions = 2.0 }
             grid_from_toml(path)
     with pytest.raises(ConfigError, match="does not exist"):
         grid_from_toml(tmp_path / "missing.toml")
-
-
-def test_numerics_presets_hook():
-    assert campaign.NUMERICS_PRESETS["standard"] == {}
-    assert numerics_preset("standard", {"revolutions": 2.0, "seed": None}) == {"revolutions": 2.0}
-    with pytest.raises(ConfigError, match="--fidelity 'ultra' is unknown; allowed: standard"):
-        numerics_preset("ultra")
 
 
 # ============================================================================================

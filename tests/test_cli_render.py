@@ -26,6 +26,7 @@ def drumlig(*args, cwd):
         (["--fr", "fast"], "'fast' is not a valid float"),
         (["--ends", "open"], "ends='open'"),
         (["--scene", "missing.toml"], "does not exist"),
+        (["--fidelity", "ultra"], "--fidelity 'ultra' is unknown; allowed: draft, standard, paper"),
     ],
 )
 def test_bad_input(tmp_path, args, match):

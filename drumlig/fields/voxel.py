@@ -98,6 +98,11 @@ DEFAULT_EDGE_SUBSAMPLES_3D = 4
 _GENERAL_SLAB_LIMIT = 1 << 21
 # A single sphere's cube may not exceed this many voxels (radius / h about 128).
 _MAX_CUBE = 1 << 24
+# Column path: pixels of one sphere's disk (radius / h about 1000), pixels of a dense column
+# array (float64: 32 MB), pixels of a window a ColumnCache tabulates.
+_MAX_DISK = 1 << 22
+_WINDOW_LIMIT = 1 << 22
+_TABLE_LIMIT = 1 << 20
 
 
 def default_voxel_size(radii, fraction: float = DEFAULT_VOXEL_FRACTION) -> float:
@@ -168,6 +173,326 @@ def _check_spheres(centres, radii) -> tuple[np.ndarray, np.ndarray]:
     if len(r) and np.any(r < 0):
         raise AnalysisError("radii must be >= 0")
     return c, r
+
+
+class ColumnCache:
+    """Pixel -> bin shares of prism bins, kept between calls of the column path.
+
+    The (x, y) pixel lattice is fixed in space and prism bins do not move between frames, so which
+    bin (or which shares of several bins) each pixel belongs to is worked out once per lattice and
+    reused. Pass one cache per set of bins (one ``bin_of_point``) as ``column_cache``; it keeps the
+    tables of the last ``max_tables`` lattices (voxel size, origin, z range, sub-points) and starts
+    afresh when it is handed a different ``bin_of_point``.
+    """
+
+    def __init__(self, max_tables: int = 4):
+        self.max_tables = max(1, int(max_tables))
+        self._tables: dict[tuple, _PixelTable] = {}
+        self._binner: tuple | None = None
+        self.builds = 0  # tables built so far (a table is rebuilt when the spheres leave its window)
+
+    def _binner_id(self, bin_of_point) -> tuple:
+        owner = getattr(bin_of_point, "__self__", None)
+        return (owner, getattr(bin_of_point, "__func__", bin_of_point))
+
+    def table(self, bin_of_point, n_bins, h, o, z_mid, s_sub, need_lo, need_hi) -> "_PixelTable | None":
+        """The table of this lattice covering pixels ``need_lo .. need_hi`` (inclusive), or None
+        when that window would be too large to tabulate."""
+        ident = self._binner_id(bin_of_point)
+        if self._binner is None or self._binner[0] is not ident[0] or self._binner[1] is not ident[1]:
+            self._tables.clear()
+            self._binner = ident
+        key = (int(n_bins), float(h), float(o[0]), float(o[1]), float(z_mid), int(s_sub))
+        tab = self._tables.get(key)
+        if tab is not None and np.all(need_lo >= tab.lo) and np.all(need_hi < tab.lo + tab.shape):
+            return tab
+        lo, hi = np.asarray(need_lo, dtype=np.int64), np.asarray(need_hi, dtype=np.int64)
+        if tab is not None:  # grow the window (with a margin: the spheres move a little each frame)
+            lo, hi = np.minimum(lo, tab.lo), np.maximum(hi, tab.lo + tab.shape - 1)
+        margin = np.maximum(2, (hi - lo + 1) // 10)
+        lo, hi = lo - margin, hi + margin
+        shape = hi - lo + 1
+        if int(shape[0]) * int(shape[1]) > _TABLE_LIMIT:
+            return None
+        ix, iy = np.divmod(np.arange(int(shape[0]) * int(shape[1]), dtype=np.int64), int(shape[1]))
+        pix, bins, w = _pixel_shares(bin_of_point, n_bins, ix + lo[0], iy + lo[1], o, h, z_mid, s_sub)
+        tab = _PixelTable(lo, shape, pix, bins, w)
+        self._tables.pop(key, None)
+        while len(self._tables) >= self.max_tables:
+            self._tables.pop(next(iter(self._tables)))
+        self._tables[key] = tab
+        self.builds += 1
+        return tab
+
+
+class _PixelTable:
+    """Window ``lo .. lo + shape - 1`` of the pixel lattice; entry e gives a weight ``w[e]`` of
+    pixel ``pix[e]`` (flat, C order in the window) to bin ``bins[e]``."""
+
+    def __init__(self, lo, shape, pix, bins, w):
+        self.lo = np.asarray(lo, dtype=np.int64)
+        self.shape = np.asarray(shape, dtype=np.int64)
+        self.pix, self.bins, self.w = pix, bins, w
+
+    def counts(self, col: np.ndarray, n_bins: int) -> np.ndarray:
+        return np.bincount(self.bins, weights=col[self.pix] * self.w, minlength=n_bins)
+
+
+def _pixel_shares(bin_of_point, n_bins, ix, iy, o, h, z_mid, s_sub):
+    """Which bins pixels ``(ix, iy)`` belong to: ``(index into ix, bin, weight)`` per share.
+
+    A pixel whose four corners fall in one bin belongs to it whole. A pixel straddling an edge is
+    shared among bins in proportion to the part of it in each, estimated on ``s_sub x s_sub``
+    sub-points (with ``s_sub = 1``: the whole pixel to the bin of its centre). The binner is asked
+    at ``z = z_mid``.
+    """
+    if ix.size == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0)
+    if s_sub == 1:
+        pts = np.empty((ix.size, 3))
+        pts[:, 0] = o[0] + (ix + 0.5) * h
+        pts[:, 1] = o[1] + (iy + 0.5) * h
+        pts[:, 2] = z_mid
+        b = _call_binner(bin_of_point, pts, n_bins)
+        idx = np.flatnonzero(b >= 0)
+        return idx, b[idx], np.ones(idx.size)
+    # Bins at the pixel corners (each corner evaluated once).
+    cx = np.concatenate([ix, ix + 1, ix, ix + 1])
+    cy = np.concatenate([iy, iy, iy + 1, iy + 1])
+    x0, y0 = int(cx.min()), int(cy.min())
+    span = int(cy.max()) - y0 + 1
+    ckey = (cx - x0) * span + (cy - y0)
+    ukey, inv = np.unique(ckey, return_inverse=True)
+    ux, uy = np.divmod(ukey, span)
+    pts = np.empty((ukey.size, 3))
+    pts[:, 0] = o[0] + (ux + x0) * h
+    pts[:, 1] = o[1] + (uy + y0) * h
+    pts[:, 2] = z_mid
+    cb = _call_binner(bin_of_point, pts, n_bins)[inv.ravel()].reshape(4, -1)
+    pure = np.all(cb == cb[0], axis=0)
+    whole = np.flatnonzero(pure & (cb[0] >= 0))
+    parts = [(whole, cb[0][whole], np.ones(whole.size))]
+    mixed = np.flatnonzero(~pure)
+    ns = s_sub * s_sub
+    per = max(1, _CHUNK_ELEMENTS // (4 * ns))
+    f = (np.arange(s_sub) + 0.5) / s_sub
+    fx, fy = (a.ravel() for a in np.meshgrid(f, f, indexing="ij"))
+    for m0 in range(0, mixed.size, per):
+        mm = mixed[m0 : m0 + per]
+        sub = np.empty((mm.size, ns, 3))
+        sub[:, :, 0] = o[0] + (ix[mm][:, None] + fx) * h
+        sub[:, :, 1] = o[1] + (iy[mm][:, None] + fy) * h
+        sub[:, :, 2] = z_mid
+        b = _call_binner(bin_of_point, sub.reshape(-1, 3), n_bins)
+        owner = np.repeat(mm, ns)
+        ok = b >= 0
+        # one entry per (pixel, bin): the number of its sub-points in the bin
+        pair, n = np.unique(owner[ok] * n_bins + b[ok], return_counts=True)
+        p_idx, p_bin = np.divmod(pair, n_bins)
+        parts.append((p_idx, p_bin, n / ns))
+    return tuple(np.concatenate(a) for a in zip(*parts))
+
+
+def _disk_pixels(x, y, rad):
+    """Inclusive pixel index ranges whose centres (``i + 0.5``) can lie in disks ``(x, y, rad)``
+    (all in voxel units): ``lo`` and ``hi``, shape ``(N, 2)``."""
+    xy = np.stack([x, y], axis=1)
+    lo = np.ceil(xy - rad[:, None] - 0.5).astype(np.int64)
+    hi = np.floor(xy + rad[:, None] - 0.5).astype(np.int64)
+    return lo, hi
+
+
+def _chords(ix, iy, x, y, z, rr2, zlo, zhi):
+    """z-chord ``[lo, hi]`` of spheres (centre ``x, y, z``, squared radius ``rr2``; voxel units)
+    through the centre of pixel ``(ix, iy)``, clipped to ``[zlo, zhi]``; ``hi = lo`` outside."""
+    dx = ix + 0.5 - x
+    dy = iy + 0.5 - y
+    s = np.sqrt(np.maximum(rr2 - (dx * dx + dy * dy), 0.0))
+    lo = np.clip(z - s, zlo, zhi)
+    hi = np.clip(z + s, lo, zhi)
+    return lo, hi
+
+
+def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndarray:
+    """The column path: solid volume per prism bin from exact z-chords on a 2D pixel lattice.
+
+    Returns volumes in units of ``h**3`` (like the voxel counts). See the module docstring.
+    """
+    counts = np.zeros(n_bins)
+    zlo, zhi = zr
+    keep = (r > 0) & (c[:, 2] + r > zlo) & (c[:, 2] - r < zhi)
+    if not np.any(keep):
+        return counts
+    c, r = c[keep], r[keep]
+    x, y = (c[:, 0] - o[0]) / h, (c[:, 1] - o[1]) / h
+    z = (c[:, 2] - o[2]) / h
+    zl, zh = (zlo - o[2]) / h, (zhi - o[2]) / h
+    rr = r / h
+    lo, hi = _disk_pixels(x, y, rr)
+    ok = np.all(hi >= lo, axis=1)
+    if not np.any(ok):
+        return counts
+    if not np.all(ok):
+        lo, hi, x, y, z, rr, c, r = (a[ok] for a in (lo, hi, x, y, z, rr, c, r))
+    ext = hi - lo + 1
+    m_all = ext.max(axis=1)
+    if int(m_all.max()) ** 2 > _MAX_DISK:
+        raise ConfigError(
+            f"voxel_size {h:g} is too small for radius {float(r.max()):g} "
+            f"(more than {_MAX_DISK} pixels per sphere)"
+        )
+    need_lo, need_hi = lo.min(axis=0), hi.max(axis=0)
+    z_mid = 0.5 * (zlo + zhi)
+    tab = None if cache is None else cache.table(bin_of_point, n_bins, h, o, z_mid, s_sub, need_lo, need_hi)
+    w_lo = need_lo if tab is None else tab.lo
+    w_shape = need_hi - need_lo + 1 if tab is None else tab.shape
+    ny = int(w_shape[1])
+    npix = int(w_shape[0]) * ny
+    rr2 = rr * rr
+
+    # 1. Chords of every sphere through the pixels of its disk, summed per pixel.
+    keys, lens = [], []
+    inner = (z - rr >= zl) & (z + rr <= zh)  # no end clipping needed
+    order = np.lexsort((~inner, m_all))
+    m_sorted = m_all[order]
+    cut = np.flatnonzero(np.diff(m_sorted) | np.diff(inner[order])) + 1
+    for g_all in np.split(order, cut):
+        m = int(m_all[g_all[0]])
+        per = max(1, _CHUNK_ELEMENTS // (m * m))
+        ar = np.arange(m)
+        for g0 in range(0, g_all.size, per):
+            g = g_all[g0 : g0 + per]
+            px = lo[g, 0][:, None] + ar
+            py = lo[g, 1][:, None] + ar
+            dx = px + 0.5 - x[g][:, None]
+            dy = py + 0.5 - y[g][:, None]
+            dx *= dx
+            dy *= dy
+            dx[ar >= ext[g, 0][:, None]] = np.inf
+            dy[ar >= ext[g, 1][:, None]] = np.inf
+            s2 = rr2[g][:, None, None] - dx[:, :, None] - dy[:, None, :]
+            inside = s2 > 0
+            s = np.sqrt(s2[inside])
+            k = ((px - w_lo[0]) * ny)[:, :, None] + (py - w_lo[1])[:, None, :]
+            keys.append(k[inside])
+            if inner[g[0]]:
+                lens.append(2.0 * s)
+            else:
+                zc = np.broadcast_to(z[g][:, None, None], inside.shape)[inside]
+                zlo_c = np.clip(zc - s, zl, zh)
+                lens.append(np.clip(zc + s, zlo_c, zh) - zlo_c)
+    keys = np.concatenate(keys)
+    lens = np.concatenate(lens)
+
+    # 2. Overlapping spheres: remove the double-counted part of every column they share.
+    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny)
+
+    # 3. Columns to bins.
+    if tab is not None:
+        col = np.bincount(keys, weights=lens, minlength=npix)
+        if ckeys.size:
+            col -= np.bincount(ckeys, weights=corr, minlength=npix)
+        return tab.counts(col, n_bins)
+    if npix <= _WINDOW_LIMIT:
+        col = np.bincount(keys, weights=lens, minlength=npix)
+        if ckeys.size:
+            col -= np.bincount(ckeys, weights=corr, minlength=npix)
+        upix = np.flatnonzero(col > 0)
+        col = col[upix]
+    else:
+        upix, inv = np.unique(keys, return_inverse=True)
+        col = np.bincount(inv, weights=lens, minlength=upix.size)
+        if ckeys.size:
+            col -= np.bincount(np.searchsorted(upix, ckeys), weights=corr, minlength=upix.size)
+    ix, iy = np.divmod(upix, ny)
+    idx, bins, w = _pixel_shares(bin_of_point, n_bins, ix + w_lo[0], iy + w_lo[1], o, h, z_mid, s_sub)
+    return np.bincount(bins, weights=col[idx] * w, minlength=n_bins)
+
+
+def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
+    """Per-column double counts of overlapping spheres: ``(column keys, length)``, voxel units.
+
+    Two spheres' chords through a column overlap only where the column crosses the lens the two
+    spheres share, so only the pixels of each overlapping pair's lens are visited. A column whose
+    chords overlap for one pair only loses that overlap; where several pairs overlap in one
+    column, the chords involved are merged exactly (sorted, union length).
+    """
+    from scipy.spatial import cKDTree
+
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
+    if len(r) < 2:
+        return empty
+    pairs = cKDTree(c).query_pairs(2.0 * float(r.max()), output_type="ndarray")
+    if pairs.size == 0:
+        return empty
+    i, j = pairs[:, 0], pairs[:, 1]
+    dvec = c[j] - c[i]
+    hit = np.einsum("ij,ij->i", dvec, dvec) < (r[i] + r[j]) ** 2
+    if not np.any(hit):
+        return empty
+    i, j = i[hit], j[hit]
+    # Bounding box of the lens' (x, y) shadow: inside both disks and, when the plane of the
+    # circle where the spheres meet lies between the centres, inside that circle's disk.
+    ri, rj = np.sqrt(rr2[i]), np.sqrt(rr2[j])
+    lo_i, hi_i = _disk_pixels(x[i], y[i], ri)
+    lo_j, hi_j = _disk_pixels(x[j], y[j], rj)
+    lo, hi = np.maximum(lo_i, lo_j), np.minimum(hi_i, hi_j)
+    ex, ey, ez = x[j] - x[i], y[j] - y[i], z[j] - z[i]
+    dv = np.sqrt(ex * ex + ey * ey + ez * ez)  # voxel units
+    safe = np.where(dv > 0, dv, 1.0)
+    t = (dv * dv + rr2[i] - rr2[j]) / (2.0 * safe)  # from centre i to the plane of the circle
+    between = (dv > np.abs(ri - rj)) & (t >= 0) & (t <= dv)
+    if np.any(between):
+        a = np.sqrt(np.maximum(rr2[i] - t * t, 0.0))
+        f = t / safe
+        lo_m, hi_m = _disk_pixels(x[i] + f * ex, y[i] + f * ey, a)
+        lo = np.where(between[:, None], np.maximum(lo, lo_m), lo)
+        hi = np.where(between[:, None], np.minimum(hi, hi_m), hi)
+    n = np.clip(hi - lo + 1, 0, None)
+    size = n[:, 0] * n[:, 1]
+    if size.sum() == 0:
+        return empty
+    rep = np.repeat(np.arange(size.size), size)
+    start = np.cumsum(size) - size
+    local = np.arange(rep.size) - start[rep]
+    qx, qy = np.divmod(local, n[rep, 1])
+    qx += lo[rep, 0]
+    qy += lo[rep, 1]
+    pi, pj = i[rep], j[rep]
+    lo_a, hi_a = _chords(qx, qy, x[pi], y[pi], z[pi], rr2[pi], zl, zh)
+    lo_b, hi_b = _chords(qx, qy, x[pj], y[pj], z[pj], rr2[pj], zl, zh)
+    ov = np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b)
+    pos = ov > 0
+    if not np.any(pos):
+        return empty
+    key = (qx[pos] - w_lo[0]) * ny + (qy[pos] - w_lo[1])
+    ov, pi, pj, qx, qy = ov[pos], pi[pos], pj[pos], qx[pos], qy[pos]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = ks[1:] == ks[:-1]
+    multi = np.zeros(ks.size, dtype=bool)
+    multi[1:] |= same
+    multi[:-1] |= same
+    single = order[~multi]
+    if not np.any(multi):
+        return key[single], ov[single]
+    # Columns where several pairs overlap: exact union of the chords involved.
+    mr = order[multi]
+    n_s = len(r)
+    comb = np.unique(np.concatenate([key[mr] * n_s + pi[mr], key[mr] * n_s + pj[mr]]))
+    ck, cs = np.divmod(comb, n_s)
+    cx_, cy_ = np.divmod(ck, ny)
+    clo, chi = _chords(cx_ + w_lo[0], cy_ + w_lo[1], x[cs], y[cs], z[cs], rr2[cs], zl, zh)
+    ucol, grp = np.unique(ck, return_inverse=True)
+    o2 = np.lexsort((clo, grp))
+    g2, a2, b2 = grp[o2], clo[o2] - zl, chi[o2] - zl
+    off = g2 * (zh - zl + 1.0)
+    a2, b2 = a2 + off, b2 + off
+    prev = np.concatenate([[-np.inf], np.maximum.accumulate(b2)[:-1]])
+    union = np.bincount(g2, weights=np.clip(b2 - np.maximum(a2, prev), 0.0, None), minlength=ucol.size)
+    total = np.bincount(g2, weights=b2 - a2, minlength=ucol.size)
+    return np.concatenate([key[single], ucol]), np.concatenate([ov[single], total - union])
 
 
 def voxel_counts_in_bins(
@@ -417,52 +742,10 @@ def _general_voxels(bin_of_point, n_bins, bitmap, dims, base, o, h, s_sub) -> np
 
 
 def _prism_columns(bin_of_point, n_bins, ix, iy, col_counts, o, h, z_mid, s_sub) -> np.ndarray:
-    """Voxel counts per bin from solid-voxel counts of (x, y) columns, for prism bins.
-
-    A column whose four corners fall in one bin goes to that bin whole. A column straddling an
-    edge is shared among bins in proportion to the part of its cross-section in each, estimated
-    on ``s_sub x s_sub`` sub-points (with ``s_sub = 1``: the whole column to the bin of its centre).
-    """
-    out = np.zeros(n_bins)
-    w = col_counts.astype(float)
-    if s_sub == 1:
-        pts = np.empty((ix.size, 3))
-        pts[:, 0] = o[0] + (ix + 0.5) * h
-        pts[:, 1] = o[1] + (iy + 0.5) * h
-        pts[:, 2] = z_mid
-        b = _call_binner(bin_of_point, pts, n_bins)
-        ok = b >= 0
-        out += np.bincount(b[ok], weights=w[ok], minlength=n_bins)
-        return out
-    # Bins at the column corners (each corner evaluated once).
-    cx = np.concatenate([ix, ix + 1, ix, ix + 1])
-    cy = np.concatenate([iy, iy, iy + 1, iy + 1])
-    x0, y0 = int(cx.min()), int(cy.min())
-    span = int(cy.max()) - y0 + 1
-    ckey = (cx - x0) * span + (cy - y0)
-    ukey, inv = np.unique(ckey, return_inverse=True)
-    ux, uy = np.divmod(ukey, span)
-    pts = np.empty((ukey.size, 3))
-    pts[:, 0] = o[0] + (ux + x0) * h
-    pts[:, 1] = o[1] + (uy + y0) * h
-    pts[:, 2] = z_mid
-    cb = _call_binner(bin_of_point, pts, n_bins)[inv.ravel()].reshape(4, -1)
-    pure = np.all(cb == cb[0], axis=0)
-    ok = pure & (cb[0] >= 0)
-    out += np.bincount(cb[0][ok], weights=w[ok], minlength=n_bins)
-    mixed = np.flatnonzero(~pure)
-    if mixed.size:
-        f = (np.arange(s_sub) + 0.5) / s_sub
-        fx, fy = np.meshgrid(f, f, indexing="ij")
-        sub = np.empty((mixed.size, s_sub * s_sub, 3))
-        sub[:, :, 0] = o[0] + (ix[mixed][:, None] + fx.ravel()) * h
-        sub[:, :, 1] = o[1] + (iy[mixed][:, None] + fy.ravel()) * h
-        sub[:, :, 2] = z_mid
-        b = _call_binner(bin_of_point, sub.reshape(-1, 3), n_bins)
-        ws = np.repeat(w[mixed] / (s_sub * s_sub), s_sub * s_sub)
-        ok = b >= 0
-        out += np.bincount(b[ok], weights=ws[ok], minlength=n_bins)
-    return out
+    """Voxel counts per bin from solid-voxel counts of (x, y) columns, for prism bins
+    (the columns shared among bins by :func:`_pixel_shares`)."""
+    idx, bins, w = _pixel_shares(bin_of_point, n_bins, ix, iy, o, h, z_mid, s_sub)
+    return np.bincount(bins, weights=np.asarray(col_counts, dtype=float)[idx] * w, minlength=n_bins)
 
 
 def _solid_bitmap(lo, hi, rel, rr, base, dims) -> np.ndarray:

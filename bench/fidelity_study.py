@@ -1,0 +1,423 @@
+"""Speed against accuracy: every fidelity knob varied alone from a high-fidelity reference.
+
+The reference is the paper's scene at a Biflow point (C2, 20 rpm, beta 0.5, full 0.16 m drum
+with end plates, paper materials) at ``dt_fraction`` 0.05, four revolutions and 72 ring dumps per
+revolution. Each *run variant* changes one scene knob (time step, stiffness, drum length and
+ends, rolling resistance, mesh) and is run by LIGGGHTS; each *analysis variant* reuses the
+reference's dumps with another analysis choice (voxel size, dump interval, revolutions
+averaged, transient skipped). Combinations of the promising knobs come last; they are the
+candidates for the ``--fidelity`` presets.
+
+For every variant the table gives its CPU time (engine, measured with ``wait4`` on
+``drumlig run``, summed over attempts; analysis, measured in process) and its error against
+the reference: the relative L2 error of the ring speed and packing profiles over the 20 bins,
+the same error divided by the reference's revolution-to-revolution spread (1 = the floor of
+what can be resolved), zone peaks and angles, the zone III extent and the regime call.
+
+Usage::
+
+    python bench/fidelity_study.py run   [--root DIR] [--only NAME,...] [--jobs 2]
+    python bench/fidelity_study.py table [--root DIR] [--docs docs/fidelity]
+
+``run`` renders what is missing and runs what is not done (resuming interrupted runs), so it
+can be stopped and started again; ``table`` analyses (cached) and writes ``fidelity.csv`` and
+``pareto.png`` under ``--docs``. Runs live under ``--root`` (default /work/fidelity), outside
+the repository: the reference's dumps alone are about 0.2 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import copy
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REFERENCE_NUMERICS = {"dt_fraction": 0.05, "revolutions": 4.0, "transient_revolutions": 1.0}
+REFERENCE_OUTPUT = {"ring_dumps_per_revolution": 72, "full_dumps_per_revolution": 4}
+RPM, BETA, CFG = 20.0, 0.5, "C2"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the study: scene overrides (run variants) or analysis choices on a run."""
+
+    name: str
+    knob: str
+    label: str
+    scene: dict[str, dict[str, Any]] = field(default_factory=dict)
+    base: str | None = None            # analysis variant: the run whose dumps it reuses
+    analysis: dict[str, Any] = field(default_factory=dict)
+    dump_every: int = 1                # analysis variant: use every k-th ring dump
+
+    @property
+    def is_run(self) -> bool:
+        return self.base is None
+
+
+def _v(name: str, knob: str, label: str, **sections: dict[str, Any]) -> Variant:
+    return Variant(name, knob, label, scene=sections)
+
+
+SLAB = {"drum_length": 0.04}
+RUN_VARIANTS = [
+    _v("ref", "reference", "reference: full drum, dt 0.05 t_c, 4 rev"),
+    _v("dt0.20", "dt_fraction", "dt 0.2 t_c", numerics={"dt_fraction": 0.2}),
+    _v("short5", "drum", "5 d drum with plates", geometry=SLAB),
+    _v("slab5", "drum", "5 d periodic slab", geometry={**SLAB, "ends": "periodic"}),
+    _v("slab5_rr0.1", "drum", "5 d periodic slab, rolling 0.1",
+       geometry={**SLAB, "ends": "periodic"}, numerics={"rolling_friction": 0.1}),
+    _v("stiff0.1", "stiffness", "stiffness x0.1", numerics={"stiffness_scale": 0.1}),
+    _v("dt0.10", "dt_fraction", "dt 0.1 t_c (standard)", numerics={"dt_fraction": 0.1}),
+    _v("short5_dt0.2", "combination", "5 d drum, dt 0.2 t_c",
+       geometry=SLAB, numerics={"dt_fraction": 0.2}),
+    _v("short5_dt0.2_stiff0.1", "combination", "5 d drum, dt 0.2 t_c, stiffness x0.1",
+       geometry=SLAB, numerics={"dt_fraction": 0.2, "stiffness_scale": 0.1}),
+    _v("mesh_coarse_dt0.10", "mesh", "coarse mesh (26/16 facets), dt 0.1 t_c",
+       numerics={"dt_fraction": 0.1, "mesh_size": 0.05, "min_segments": 16}),
+    _v("half10_dt0.2_rev3", "combination", "10 d drum, dt 0.2 t_c, 3 rev",
+       geometry={"drum_length": 0.08}, numerics={"dt_fraction": 0.2, "revolutions": 3.0}),
+    _v("half10_dt0.2_stiff0.3_rev3", "combination", "10 d drum, dt 0.2 t_c, stiffness x0.3, 3 rev",
+       geometry={"drum_length": 0.08},
+       numerics={"dt_fraction": 0.2, "stiffness_scale": 0.3, "revolutions": 3.0}),
+]
+
+
+def _a(name: str, knob: str, label: str, dump_every: int = 1, **analysis: Any) -> Variant:
+    return Variant(name, knob, label, base="ref", analysis=analysis, dump_every=dump_every)
+
+
+ANALYSIS_VARIANTS = [
+    _a("voxel0.1r", "voxel", "voxel 0.1 r (0.4 mm)", voxel_size=0.0004),
+    _a("voxel0.4r", "voxel", "voxel 0.4 r (1.6 mm)", voxel_size=0.0016),
+    _a("voxel0.8r", "voxel", "voxel 0.8 r (3.2 mm)", voxel_size=0.0032),
+    _a("dumps36", "dump_interval", "36 ring dumps / rev", dump_every=2),
+    _a("dumps18", "dump_interval", "18 ring dumps / rev", dump_every=4),
+    _a("dumps9", "dump_interval", "9 ring dumps / rev", dump_every=8),
+    _a("rev1", "revolutions", "1 revolution averaged", revolutions=1),
+    _a("rev2", "revolutions", "2 revolutions averaged", revolutions=2),
+    _a("skip0.5", "transient", "transient 0.5 rev skipped", skip=0.5),
+    _a("skip2", "transient", "transient 2 rev skipped", skip=2.0, revolutions=2),
+]
+VARIANTS = {v.name: v for v in RUN_VARIANTS + ANALYSIS_VARIANTS}
+
+
+# -- scenes and runs -------------------------------------------------------------------------
+
+def scene_of(variant: Variant):
+    """The :class:`drumlig.scene.Scene` of a run variant."""
+    from drumlig.scene import Motion, Scene
+
+    data = Scene().to_dict()
+    data["geometry"]["config"] = CFG
+    data["motion"]["froude"] = Motion.from_rpm(RPM, data["geometry"]["drum_radius"]).froude
+    data["fill"]["beta"] = BETA
+    data["numerics"].update(REFERENCE_NUMERICS)
+    data["output"].update(REFERENCE_OUTPUT)
+    for section, values in variant.scene.items():
+        data[section].update(copy.deepcopy(values))
+    return Scene.from_dict(data)
+
+
+def run_dir(root: Path, name: str) -> Path:
+    return root / "runs" / name
+
+
+def ensure_rendered(root: Path, variant: Variant) -> Path:
+    """Render the variant's run folder unless it exists with the same scene id."""
+    from drumlig.workspace import RunRecord, render_run
+
+    scene = scene_of(variant)
+    target = run_dir(root, variant.name)
+    if target.exists():
+        if RunRecord.load(target).run.get("id") != scene.id:
+            raise SystemExit(f"{target}: exists with another scene; move it away")
+        return target
+    return render_run(scene, root / "runs", name=variant.name)
+
+
+def _ledger_path(root: Path) -> Path:
+    return root / "cpu.json"
+
+
+def read_ledger(root: Path) -> dict[str, list[dict[str, Any]]]:
+    path = _ledger_path(root)
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _append_ledger(root: Path, name: str, entry: dict[str, Any]) -> None:
+    ledger = read_ledger(root)
+    ledger.setdefault(name, []).append(entry)
+    tmp = _ledger_path(root).with_suffix(".tmp")
+    tmp.write_text(json.dumps(ledger, indent=1))
+    os.replace(tmp, _ledger_path(root))
+
+
+def run_variant(root: Path, variant: Variant, np: int = 1) -> str:
+    """Run (or resume) one variant with ``drumlig run``; its CPU time goes to the ledger."""
+    from drumlig.runner import run_state
+
+    folder = ensure_rendered(root, variant)
+    state = run_state(folder).state
+    if state == "done":
+        return "done"
+    cmd = [sys.executable, "-m", "drumlig", "run", str(folder), "--np", str(np), "--quiet"]
+    if state not in ("pending",):
+        cmd.append("--resume")
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # wait4 gives the CPU time of drumlig run and of everything it waited for (mpirun, ranks)
+    _, status, usage = os.wait4(proc.pid, 0)
+    rc = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+    _append_ledger(root, variant.name, {
+        "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+        "wall_s": round(time.monotonic() - t0, 2),
+        "np": np, "exit": rc, "state_before": state, "stderr": err[-500:],
+    })
+    return run_state(folder).state
+
+
+def cmd_run(args: argparse.Namespace) -> None:
+    names = args.only.split(",") if args.only else [v.name for v in RUN_VARIANTS]
+    variants = [VARIANTS[n] for n in names if VARIANTS[n].is_run]
+    for v in variants:  # render first: a bad scene stops before any CPU is spent
+        ensure_rendered(args.root, v)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {pool.submit(run_variant, args.root, v, args.np): v for v in variants}
+        for fut in concurrent.futures.as_completed(futures):
+            v = futures[fut]
+            try:
+                print(f"{time.strftime('%H:%M:%S')} {v.name}: {fut.result()}", flush=True)
+            except Exception as exc:  # one variant failing must not stop the others
+                print(f"{time.strftime('%H:%M:%S')} {v.name}: error {exc}", flush=True)
+
+
+# -- analysis and the table ------------------------------------------------------------------
+
+VIEW_SKIP = {"dumps", "analysis", "restart"}
+
+
+def make_view(root: Path, variant: Variant) -> Path:
+    """A run folder that shares the base run's files and keeps every k-th ring dump.
+
+    An analysis variant gets its own folder, so that its ``analysis/`` (and its cache) does
+    not replace the base run's.
+    """
+    from drumlig.workspace import RunRecord
+
+    view = root / "views" / variant.name
+    if view.exists():
+        return view
+    src = run_dir(root, variant.base)
+    tmp = view.with_name(f".{view.name}.tmp")
+    if tmp.exists():
+        for f in sorted(tmp.rglob("*"), reverse=True):
+            f.unlink() if not f.is_dir() or f.is_symlink() else f.rmdir()
+        tmp.rmdir()
+    (tmp / "dumps").mkdir(parents=True)
+    for item in src.iterdir():
+        if item.name not in VIEW_SKIP:
+            (tmp / item.name).symlink_to(item.resolve())
+    output = RunRecord.load(src).output
+    ring = sorted(Path(p) for p in src.glob(output["ring_dumps"]))
+    steps = [int(re.search(r"_(\d+)\.", p.name).group(1)) for p in ring]
+    keep = [p for p, _ in sorted(zip(ring, steps), key=lambda t: t[1])][::variant.dump_every]
+    others = [p for key in ("full_dumps", "settled_dumps") for p in src.glob(output[key])]
+    for f in keep + others:
+        (tmp / "dumps" / f.name).symlink_to(f.resolve())
+    os.replace(tmp, view)
+    return view
+
+
+def engine_split(folder: Path) -> tuple[float, float, float]:
+    """Loop seconds of the fill and of the rotation, and the rotation's revolutions."""
+    from drumlig.workspace import RunRecord
+
+    text = (folder / "log.liggghts").read_text(errors="replace")
+    # decks print the marker; older ones only reset the timestep where the rotation starts
+    marker = text.find("drumlig: rotation starts")
+    marker = marker if marker >= 0 else text.find("reset_timestep 0")
+    loops = [(m.start(), float(m.group(1)))
+             for m in re.finditer(r"^Loop time of ([0-9.eE+-]+) on", text, re.M)]
+    fill = sum(t for pos, t in loops if marker < 0 or pos < marker)
+    rotation = sum(t for pos, t in loops if marker >= 0 and pos > marker)
+    revs = float(RunRecord.load(folder).inputs["numerics"]["revolutions"])
+    return fill, rotation, revs
+
+
+def engine_cpu(root: Path, name: str) -> float:
+    return sum(e["cpu_s"] for e in read_ledger(root).get(name, []))
+
+
+def engine_cpu_of(root: Path, variant: Variant, used_revolutions: float) -> float:
+    """Engine CPU seconds a variant costs.
+
+    A run variant costs what its runs cost. An analysis variant reuses the base run's dumps;
+    fewer revolutions would have cost proportionally less rotation, which is what is charged.
+    """
+    if variant.is_run:
+        return engine_cpu(root, variant.name)
+    total = engine_cpu(root, variant.base)
+    fill, rotation, revs = engine_split(run_dir(root, variant.base))
+    share_fill = fill / (fill + rotation)
+    return total * (share_fill + (1 - share_fill) * min(used_revolutions, revs) / revs)
+
+
+def analyse_variant(root: Path, variant: Variant) -> dict[str, Any]:
+    """Analyse (cached in ``results/``) and return the facts the table needs."""
+    from drumlig.analysis import AnalysisOptions, analyse_run
+
+    cache = root / "results" / f"{variant.name}.json"
+    folder = run_dir(root, variant.name) if variant.is_run else make_view(root, variant)
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    t0 = time.process_time()
+    result = analyse_run(folder, AnalysisOptions(**variant.analysis), force=True)
+    cpu = time.process_time() - t0
+    resolved = result.record.get("resolved", {})
+    facts = {"folder": str(folder), "analysis_cpu_s": round(cpu, 2), "resolved": resolved,
+             "n_revolutions": int(result.profile["n_revolutions"].iloc[0])}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(facts, indent=1, default=str))
+    return facts
+
+
+def used_revolutions(variant: Variant, facts: dict[str, Any], folder: Path) -> float:
+    from drumlig.workspace import RunRecord
+
+    skip = variant.analysis.get("skip")
+    if skip is None:
+        skip = RunRecord.load(folder).inputs["numerics"]["transient_revolutions"]
+    return float(skip) + facts["n_revolutions"]
+
+
+def table_rows(root: Path) -> list[dict[str, Any]]:
+    import compare_profiles as cp
+
+    ref_facts = analyse_variant(root, VARIANTS["ref"])
+    ref = cp.load(Path(ref_facts["folder"]))
+    rows = []
+    for v in RUN_VARIANTS + ANALYSIS_VARIANTS:
+        folder = run_dir(root, v.name if v.is_run else v.base)
+        from drumlig.runner import run_state
+
+        if not folder.exists() or run_state(folder).state != "done":
+            print(f"{v.name}: not done, left out", file=sys.stderr)
+            continue
+        facts = analyse_variant(root, v)
+        data = cp.load(Path(facts["folder"]))
+        row = cp.row(data, ref, "reference" if v.name == "ref" else v.knob)
+        engine = engine_cpu_of(root, v, used_revolutions(v, facts, folder))
+        overlaps = data["stability"].get("overlaps", {})
+        row.update(
+            run=v.name, label=v.label, knob=v.knob,
+            engine_cpu_s=round(engine, 1), analysis_cpu_s=facts["analysis_cpu_s"],
+            cpu_s=round(engine + facts["analysis_cpu_s"], 1),
+            pair_overlap=overlaps.get("pair_max_fraction"),
+            wall_overlap=max((overlaps.get(k) or 0.0) for k in
+                             ("drum_max_fraction", "pipe_max_fraction", "plates_max_fraction")),
+        )
+        rows.append(row)
+    ref_cpu = next(r["cpu_s"] for r in rows if r["run"] == "ref")
+    for r in rows:
+        r["cpu_ratio"] = round(ref_cpu / r["cpu_s"], 2) if r["cpu_s"] else math.nan
+    return rows
+
+
+COLUMNS = ["run", "knob", "label", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "cpu_ratio",
+           "speed_err", "speed_err_over_spread", "packing_err", "packing_err_over_spread",
+           "speed_ref_spread", "packing_ref_spread", "regime", "under_share",
+           "zone1_peak", "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent",
+           "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap"]
+
+
+def pareto_figure(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    ref = next(r for r in rows if r["run"] == "ref")
+    for key, marker, colour in (("speed_err", "o", "C0"), ("packing_err", "s", "C1")):
+        pts = sorted((r["cpu_s"], r[key], r["run"]) for r in rows
+                     if r["run"] != "ref" and math.isfinite(r[key]))
+        ax.scatter([p[0] for p in pts], [p[1] for p in pts], marker=marker, color=colour,
+                   label=key.replace("_err", " profile error"), zorder=3)
+        front, best = [], math.inf
+        for cpu, err, _ in pts:  # cheapest first: a point is on the front if it beats all cheaper
+            if err < best:
+                front.append((cpu, err))
+                best = err
+        ax.step([p[0] for p in front], [p[1] for p in front], where="post", color=colour,
+                alpha=0.5)
+        for cpu, err, name in pts:
+            ax.annotate(name, (cpu, err), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        ax.axhline(ref[key.replace("_err", "_ref_spread")], color=colour, ls=":", lw=1,
+                   label=f"reference rev-to-rev spread ({key.split('_')[0]})")
+    ax.axhline(0.10, color="k", ls="--", lw=1, label="draft target 10 %")
+    ax.axvline(ref["cpu_s"] / 10, color="grey", ls="--", lw=1, label="10x cheaper than reference")
+    ax.axvline(ref["cpu_s"], color="grey", ls="-", lw=1, label="reference CPU")
+    ax.set_xscale("log")
+    ax.set_xlabel("CPU time (engine + analysis), core-seconds")
+    ax.set_ylabel("relative L2 error against the reference")
+    ax.set_title("C2, 20 rpm, beta 0.5: error against CPU time")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_table(args: argparse.Namespace) -> None:
+    import csv
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    rows = table_rows(args.root)
+    args.docs.mkdir(parents=True, exist_ok=True)
+    with open(args.docs / "fidelity.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in r.items()})
+    pareto_figure(rows, args.docs / "pareto.png")
+    widths = {c: max(len(c), *(len(_fmt(r.get(c))) for r in rows)) for c in COLUMNS[:15]}
+    print("  ".join(c.ljust(widths[c]) for c in widths))
+    for r in rows:
+        print("  ".join(_fmt(r.get(c)).ljust(widths[c]) for c in widths))
+    print(f"wrote {args.docs / 'fidelity.csv'} and {args.docs / 'pareto.png'}")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "-" if math.isnan(v) else f"{v:.3g}"
+    return "" if v is None else str(v)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_run = sub.add_parser("run", help="render and run the run variants (resumable)")
+    p_run.add_argument("--root", type=Path, default=Path("/work/fidelity"))
+    p_run.add_argument("--only", default="", help="comma-separated variant names")
+    p_run.add_argument("--jobs", type=int, default=1)
+    p_run.add_argument("--np", type=int, default=1)
+    p_run.set_defaults(func=cmd_run)
+    p_table = sub.add_parser("table", help="analyse the finished variants, write CSV and figure")
+    p_table.add_argument("--root", type=Path, default=Path("/work/fidelity"))
+    p_table.add_argument("--docs", type=Path, default=Path("docs/fidelity"))
+    p_table.set_defaults(func=cmd_table)
+    args = parser.parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

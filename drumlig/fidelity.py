@@ -1,0 +1,117 @@
+"""Fidelity presets: named bundles of the knobs that trade accuracy for CPU time.
+
+A preset only sets scene inputs (drum length and ends, time-step fraction, stiffness,
+revolutions, ...), so a run rendered with ``--fidelity draft`` is described, identified and
+reproduced by its ``scene.toml`` like any other; explicit command-line options override the
+preset's values. The values and the numbers quoted come from the study in
+``docs/fidelity.md`` (``bench/fidelity_study.py``): errors are relative L2 errors of the ring
+speed and packing profiles against the reference run (C2, 20 rpm, beta 0.5, full drum,
+dt = 0.05 t_c, 4 revolutions), CPU is engine plus analysis core-seconds on this 2-core VM.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from .errors import ConfigError
+from .scene import Scene
+
+__all__ = ["FIDELITIES", "DEFAULT_FIDELITY", "Fidelity", "apply_fidelity", "fidelity_names"]
+
+_SECTIONS = ("geometry", "numerics", "output")
+
+
+def _frozen(mapping: Mapping[str, Any]) -> Mapping[str, Any]:
+    return MappingProxyType(dict(mapping))
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """One preset.
+
+    Attributes
+    ----------
+    name : str
+        What ``--fidelity`` takes.
+    summary : str
+        One line: what it is for.
+    measured : str
+        Its measured error and cost against the reference (``docs/fidelity.md``).
+    drum_diameters : float or None
+        Shorten the drum to this many mean bead diameters (never lengthen it): the preset is
+        then the same for the paper's scene and for a smaller one.
+    geometry, numerics, output : mapping
+        Overrides of the fields of those scene sections.
+    """
+
+    name: str
+    summary: str
+    measured: str
+    drum_diameters: float | None = None
+    geometry: Mapping[str, Any] = field(default_factory=dict)
+    numerics: Mapping[str, Any] = field(default_factory=dict)
+    output: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for section in _SECTIONS:
+            object.__setattr__(self, section, _frozen(getattr(self, section)))
+
+    def overrides(self) -> dict[str, dict[str, Any]]:
+        """The preset as ``{section: {field: value}}`` (only non-empty sections)."""
+        return {s: dict(getattr(self, s)) for s in _SECTIONS if getattr(self, s)}
+
+
+FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
+    f.name: f
+    for f in (
+        Fidelity(
+            "draft",
+            "regime maps and trends: a 10-diameter drum with end plates, dt 0.2 t_c, 3 revolutions",
+            "measured: see docs/fidelity.md",
+            drum_diameters=10.0,
+            numerics={"dt_fraction": 0.2, "revolutions": 3.0},
+        ),
+        Fidelity(
+            "standard",
+            "the defaults: the paper's full drum, dt 0.1 t_c, 4 revolutions",
+            "measured: see docs/fidelity.md",
+        ),
+        Fidelity(
+            "paper",
+            "the reference of the study: full drum, dt 0.05 t_c, 4 revolutions, 72 ring dumps per revolution",
+            "the reference itself (error 0 by definition; its revolution-to-revolution spread is the floor)",
+            numerics={"dt_fraction": 0.05},
+            output={"ring_dumps_per_revolution": 72},
+        ),
+    )
+})
+
+DEFAULT_FIDELITY = "standard"
+
+
+def fidelity_names() -> tuple[str, ...]:
+    return tuple(FIDELITIES)
+
+
+def apply_fidelity(scene: Scene, name: str) -> Scene:
+    """``scene`` with the preset ``name``'s values set.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is not a preset.
+    """
+    try:
+        preset = FIDELITIES[name]
+    except KeyError:
+        raise ConfigError(f"--fidelity {name!r} is unknown; allowed: {', '.join(FIDELITIES)}") from None
+    overrides = preset.overrides()
+    if preset.drum_diameters is not None:
+        length = min(scene.geometry.drum_length, preset.drum_diameters * 2 * scene.particles.radius)
+        overrides.setdefault("geometry", {})["drum_length"] = length
+    sections = {s: dataclasses.replace(getattr(scene, s), **values) for s, values in overrides.items()}
+    return scene.replace(**sections)
