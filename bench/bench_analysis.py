@@ -9,10 +9,17 @@ velocity on top, at the deck's dump cadence (36 ring frames and 4 full frames a 
 Printed: particle-frames handled per second (every particle of every frame read: the ring dumps
 hold only the particles near the pipe, the full dumps the whole bed) for the frame passes alone
 and for the whole call (with the figures and VTK files), where the time goes (reading, ring
-field with its voxel packing, section map, outputs) and the voxel share, for a few voxel sizes;
-then the cost of a cached re-analysis.
+field with its voxel packing, section map, outputs) and the voxel share, for a few voxel sizes
+and for both prism methods of :mod:`drumlig.fields.voxel` (``chords``: the column path, the
+default; ``voxels``: the 3D voxels summed per column, the method before it); then the change of
+the averaged packing profile between the methods and the cost of a cached re-analysis.
 
-Run: ``python bench/bench_analysis.py [--revolutions N] [--keep DIR]``.
+``--run DIR`` analyses an existing run folder instead (a real LIGGGHTS run; its dumps are only
+read, its ``analysis/`` folder is rewritten). Every figure is the best of ``--repeat`` calls, the
+methods interleaved: on a loaded machine compare the ratios within one run of the script.
+
+Run: ``python bench/bench_analysis.py [--revolutions N] [--keep DIR] [--run DIR] [--repeat N]
+[--fractions 0.4,0.2,0.1]``.
 """
 
 from __future__ import annotations
@@ -81,18 +88,22 @@ def synthetic_run(root: Path, revolutions: int) -> tuple[Path, int]:
 
 
 class VoxelClock:
-    """Wraps the ring's voxel counter to time it."""
+    """Wraps the ring's voxel counter to time it (and to force its prism method)."""
 
-    def __init__(self):
+    def __init__(self, method: str):
         self.seconds = 0.0
+        self.calls = 0
+        self.method = method
         self.real = ring_module.voxel_counts_in_bins
 
     def __call__(self, *args, **kwargs):
+        kwargs["prism_method"] = self.method
         t0 = time.perf_counter()
         try:
             return self.real(*args, **kwargs)
         finally:
             self.seconds += time.perf_counter() - t0
+            self.calls += 1
 
 
 def particle_frames(result) -> int:
@@ -104,32 +115,63 @@ def particle_frames(result) -> int:
     return sum(e.natoms for e in entries if (e.path.name, e.timestep) in used and not e.path.name.startswith("settled"))
 
 
-def bench(run: Path, fractions) -> None:
+def timed_analysis(run: Path, voxel_size: float, method: str) -> dict:
+    clock = VoxelClock(method)
+    ring_module.voxel_counts_in_bins = clock
+    try:
+        t0 = time.perf_counter()
+        result = analyse_run(run, AnalysisOptions(voxel_size=voxel_size), force=True)
+        whole = time.perf_counter() - t0
+    finally:
+        ring_module.voxel_counts_in_bins = clock.real
+    t = dict(result.record["timings_s"])
+    t.update(whole=whole, voxels=clock.seconds, voxel_calls=clock.calls)
+    return {"t": t, "result": result}
+
+
+def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels")) -> None:
     rec = RunRecord.load(run)
     r_mean = rec.derived["radius_mean"]
     analyse_run(run, AnalysisOptions(revolutions=1), force=True)  # warm-up: imports, font cache
-    print("| voxel h | h / r | frames | particle-frames | frame passes s | particle-frames / s (passes) | "
-          "whole call s | particle-frames / s (whole) | reading | ring w/o voxels | voxels | section | outputs | "
-          "voxel share of passes |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    best: dict[tuple, dict] = {}
+    last: dict[tuple, object] = {}
+    for _ in range(repeat):
+        for f in fractions:
+            for method in methods:
+                out = timed_analysis(run, f * r_mean, method)
+                b = best.setdefault((f, method), {})
+                for k, v in out["t"].items():
+                    b[k] = min(b.get(k, float("inf")), v)
+                last[(f, method)] = out["result"]
+    print(f"best of {repeat} calls each, methods interleaved\n")
+    print("| voxel h | h / r | method | frames | particle-frames | frame passes s | particle-frames / s (passes) | "
+          "whole call s | particle-frames / s (whole) | reading | ring w/o voxels | voxels | ms per ring frame | "
+          "section | outputs | voxel share of passes | voxel share of the call |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for f in fractions:
-        clock = VoxelClock()
-        ring_module.voxel_counts_in_bins = clock
-        try:
-            t0 = time.perf_counter()
-            result = analyse_run(run, AnalysisOptions(voxel_size=f * r_mean), force=True)
-            whole = time.perf_counter() - t0
-        finally:
-            ring_module.voxel_counts_in_bins = clock.real
-        t = result.record["timings_s"]
-        passes = t["ring"] + t["section"]
-        reading = t["ring_reading"] + t["section_reading"]
-        pf = particle_frames(result)
-        nf = len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
-        ring_only = t["ring"] - t["ring_reading"] - clock.seconds
-        print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {nf} | {pf} | {passes:.2f} | {pf / passes:.3g} | {whole:.2f} | "
-              f"{pf / whole:.3g} | {reading:.2f} s | {ring_only:.2f} s | {clock.seconds:.2f} s | "
-              f"{t['section'] - t['section_reading']:.2f} s | {t['outputs']:.2f} s | {clock.seconds / passes:.0%} |")
+        for method in methods:
+            t = best[(f, method)]
+            result = last[(f, method)]
+            passes = t["ring"] + t["section"]
+            reading = t["ring_reading"] + t["section_reading"]
+            pf = particle_frames(result)
+            nf = len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
+            ring_only = max(t["ring"] - t["ring_reading"] - t["voxels"], 0.0)
+            per_frame = t["voxels"] / max(t["voxel_calls"], 1) * 1e3
+            print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {method} | {nf} | {pf} | {passes:.2f} | {pf / passes:.3g} | "
+                  f"{t['whole']:.2f} | {pf / t['whole']:.3g} | {reading:.2f} s | {ring_only:.2f} s | "
+                  f"{t['voxels']:.3f} s | {per_frame:.2f} | {t['section'] - t['section_reading']:.2f} s | "
+                  f"{t['outputs']:.2f} s | {t['voxels'] / passes:.0%} | {t['voxels'] / t['whole']:.1%} |")
+    if len(methods) > 1:
+        print("\npacking profile (mean over revolutions, per bin), chords against voxels:")
+        print("| voxel h | rel. L2 change | max abs change | rev-to-rev spread (rel. L2 of packing_std) |")
+        print("|---|---|---|---|")
+        for f in fractions:
+            a = last[(f, "chords")].profile["packing"].to_numpy()
+            b = last[(f, "voxels")].profile["packing"].to_numpy()
+            sd = last[(f, "chords")].profile["packing_std"].to_numpy()
+            print(f"| {f * r_mean * 1e3:.2f} mm | {np.linalg.norm(a - b) / np.linalg.norm(b):.2e} | "
+                  f"{np.abs(a - b).max():.1e} | {np.linalg.norm(sd) / np.linalg.norm(b):.4f} |")
     t0 = time.perf_counter()
     cached = analyse_run(run, AnalysisOptions(voxel_size=fractions[-1] * r_mean))
     print(f"\ncached re-analysis: {time.perf_counter() - t0:.3f} s (from cache: {cached.from_cache})")
@@ -139,7 +181,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--revolutions", type=int, default=3, help="Revolutions dumped (the first is skipped as transient).")
     ap.add_argument("--keep", type=Path, help="Build the synthetic run under this folder and keep it.")
+    ap.add_argument("--run", type=Path, help="Analyse this existing run folder instead of a synthetic run "
+                    "(dumps only read; its analysis/ folder is rewritten).")
+    ap.add_argument("--repeat", type=int, default=3, help="Calls per case; the best is printed.")
+    ap.add_argument("--fractions", default="0.4,0.2,0.1", help="Voxel sizes as fractions of the mean radius.")
+    ap.add_argument("--methods", default="chords,voxels", help="Prism methods to time (chords, voxels).")
     args = ap.parse_args(argv)
+    fractions = tuple(float(v) for v in args.fractions.split(","))
+    methods = tuple(m.strip() for m in args.methods.split(","))
+    if args.run is not None:
+        rec = RunRecord.load(args.run)
+        print(f"run {args.run}: {rec.derived.get('n_particles', '?')} particles\n")
+        bench(args.run, fractions, args.repeat, methods)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         t0 = time.perf_counter()
@@ -148,7 +202,7 @@ def main(argv=None):
         print(f"synthetic paper-scale run: {n} particles, {args.revolutions} revolution(s), "
               f"ring dumps every {rec.derived['ring_dump_every']} steps, full every {rec.derived['full_dump_every']} "
               f"(written in {time.perf_counter() - t0:.1f} s)\n")
-        bench(run, (0.4, 0.2, 0.1))
+        bench(run, fractions, args.repeat, methods)
 
 
 if __name__ == "__main__":

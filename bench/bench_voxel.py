@@ -12,15 +12,22 @@ time spent on the packing (time with packing minus time without, over time with 
 same voxel time over the cost of reading plus the ring, and the rms / max error of the bin
 packing against a reference that integrates the exact union of the spheres' z-chords on a fine
 polar grid aligned with the bins. As a yardstick for "dominated by reading", the cost of parsing the
-same frame as a LIGGGHTS text dump (11 columns) with pandas is printed too.
+same frame as a LIGGGHTS text dump (11 columns) with pandas is printed too. Every row is given for
+both prism methods of :mod:`drumlig.fields.voxel`: ``chords`` (the column path, the default of the
+ring) and ``voxels`` (3D voxels summed per column, the method before it), timed interleaved.
 
-Run: ``python bench/bench_voxel.py [--repeat N]``.
+``--accuracy`` prints the accuracy tables of the module docstring instead: one sphere placed at
+random (general path, prism voxels, prism chords) and touching SC / FCC lattices in a box (both
+prism methods, 8 random shifts of the lattice against the voxels).
+
+Run: ``python bench/bench_voxel.py [--repeat N] [--accuracy]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import math
 import sys
 import time
 from pathlib import Path
@@ -29,7 +36,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import drumlig.fields.ring as ring_module  # noqa: E402
 from drumlig.fields.ring import RingField  # noqa: E402
+from drumlig.fields.voxel import BoxBins, sphere_volume_in_bins  # noqa: E402
+
+METHODS = ("chords", "voxels")
 
 RD, RP, LENGTH, R_MEAN = 0.2, 0.02, 0.16, 0.004
 WIDTH = 2 * R_MEAN
@@ -103,14 +114,34 @@ def reference_packing(p, rad, n_bins=20, nr=120, nt=120):
     return out / vol
 
 
-def time_compute(rf: RingField, p, v, rad, repeat: int) -> float:
+class ForceMethod:
+    """Context: the ring's voxel counter with its prism method forced."""
+
+    def __init__(self, method: str):
+        self.method = method
+        self.real = ring_module.voxel_counts_in_bins
+
+    def __call__(self, *args, **kwargs):
+        kwargs["prism_method"] = self.method
+        return self.real(*args, **kwargs)
+
+    def __enter__(self):
+        ring_module.voxel_counts_in_bins = self
+        return self
+
+    def __exit__(self, *exc):
+        ring_module.voxel_counts_in_bins = self.real
+
+
+def time_compute(rf: RingField, p, v, rad, repeat: int, method: str = "chords") -> float:
     """Best of ``repeat`` timings (s): the machine may be shared, the minimum is the cost."""
-    rf.compute(p, v, rad)  # warm-up
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        rf.compute(p, v, rad)
-        ts.append(time.perf_counter() - t0)
+    with ForceMethod(method):
+        rf.compute(p, v, rad)  # warm-up (and the pixel table of the chords path)
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            rf.compute(p, v, rad)
+            ts.append(time.perf_counter() - t0)
     return float(np.min(ts))
 
 
@@ -133,39 +164,103 @@ def time_text_read(p, v, rad, repeat: int) -> float:
 def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0.1)):
     p, v, rad = make_bed(n, y_top)
     ref = reference_packing(p, rad)
-    base = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=np.sqrt(2 * 9.81 * RD), packing=False)
+    scale = np.sqrt(2 * 9.81 * RD)
+    base = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=scale, packing=False)
     t0 = time_compute(base, p, v, rad, repeat)
     t_read = time_text_read(p, v, rad, max(3, repeat // 4))
     n_ring = int(base.count.sum())
     print(f"\n## {label}: {len(p)} spheres, {n_ring} centres in the ring; "
           f"text-dump parse of the frame (pandas): {t_read * 1e3:.1f} ms")
-    print("| voxel h | h / r | ms per frame | particles / s | voxel share of ring | "
+    print("| voxel h | h / r | method | ms per frame | voxel ms | particles / s | voxel share of ring | "
           "voxel share of read + ring | packing rms err | max err |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| none | - | {t0 * 1e3:.2f} | {len(p) / t0:.3g} | 0 | 0 | - | - |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| none | - | - | {t0 * 1e3:.2f} | 0 | {len(p) / t0:.3g} | 0 | 0 | - | - |")
+    cases = [(f"{f * R_MEAN * 1e3:.2f} mm", f * R_MEAN) for f in fractions] + [("default", None)]
+    for name, h in cases:
+        times, fields = {}, {}
+        for _ in range(2):  # interleave the methods
+            for method in METHODS:
+                rf = fields.setdefault(method, RingField(RP, WIDTH, (0.0, LENGTH), voxel_size=h, speed_scale=scale))
+                t = time_compute(rf, p, v, rad, max(1, repeat // 2), method)
+                times[method] = min(times.get(method, np.inf), t)
+        for method in METHODS:
+            rf, t = fields[method], times[method]
+            hv = rf.params["voxel_size"]
+            label_h = name if h is not None else f"default ({hv * 1e3:.2f} mm)"
+            err = rf.packing - ref
+            print(
+                f"| {label_h} | {hv / rad.mean():.2f} | {method} | {t * 1e3:.2f} | {max(t - t0, 0) * 1e3:.2f} | "
+                f"{len(p) / t:.3g} | {max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
+                f"{np.sqrt(np.mean(err**2)):.1e} | {np.abs(err).max():.1e} |"
+            )
+
+
+# ---------------------------------------------------------------------------- accuracy tables
+SPHERE = 4.0 / 3.0 * math.pi
+
+
+def _one_bin(points):
+    return np.zeros(len(points), dtype=np.int64)
+
+
+def lattice(kind, n, shift, r=1.0):
+    """Touching SC or FCC lattice covering a box of ``n`` cells, shifted by ``shift`` cells."""
+    if kind == "sc":
+        a = 2 * r
+        basis = np.zeros((1, 3))
+    else:
+        a = 2 * math.sqrt(2) * r
+        basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    g = np.stack(np.meshgrid(*[np.arange(-1, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pts = ((g[:, None, :] + basis[None]) * a).reshape(-1, 3) + np.asarray(shift) * a
+    size = a * n
+    keep = np.all((pts > -r) & (pts < size + r), axis=1)
+    return pts[keep], size
+
+
+def accuracy(fractions=(0.4, 0.2, 0.1, 0.05), n_spheres=400):
+    rng = np.random.default_rng(1)
+    centres = rng.uniform(0, 10, (n_spheres, 3))
+    paths = {
+        "general (3D voxels)": {},
+        "prism, voxels": {"prism_z_range": (-5.0, 20.0), "prism_method": "voxels"},
+        "prism, chords": {"prism_z_range": (-5.0, 20.0)},
+    }
+    print(f"## one sphere (r = 1) placed at random ({n_spheres} placements): relative volume error")
+    print("| h / r | path | rms | max | mean |")
+    print("|---|---|---|---|---|")
     for f in fractions:
-        h = f * R_MEAN
-        rf = RingField(RP, WIDTH, (0.0, LENGTH), voxel_size=h, speed_scale=np.sqrt(2 * 9.81 * RD))
-        t = time_compute(rf, p, v, rad, repeat)
-        err = rf.packing - ref
-        print(
-            f"| {h * 1e3:.2f} mm | {f:.2f} | {t * 1e3:.2f} | {len(p) / t:.3g} | "
-            f"{max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
-            f"{np.sqrt(np.mean(err**2)):.1e} | {np.abs(err).max():.1e} |"
-        )
-    auto = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=np.sqrt(2 * 9.81 * RD))
-    t = time_compute(auto, p, v, rad, repeat)
-    print(f"| default ({auto.params['voxel_size'] * 1e3:.2f} mm) | "
-          f"{auto.params['voxel_size'] / rad.mean():.2f} | {t * 1e3:.2f} | {len(p) / t:.3g} | "
-          f"{max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
-          f"{np.sqrt(np.mean((auto.packing - ref) ** 2)):.1e} | "
-          f"{np.abs(auto.packing - ref).max():.1e} |")
+        for name, kw in paths.items():
+            e = np.array([sphere_volume_in_bins(c[None], [1.0], _one_bin, 1, f, **kw)[0] / SPHERE - 1 for c in centres])
+            print(f"| {f:.2f} | {name} | {np.sqrt(np.mean(e**2)):.1e} | {np.abs(e).max():.1e} | {e.mean():+.1e} |")
+    print("\n## touching lattices in a box (prism bins), 8 random shifts: rms relative packing error")
+    print("| h / r | " + " | ".join(f"{k}, {m}" for k in ("SC", "FCC") for m in METHODS) + " |")
+    print("|---|---|---|---|---|")
+    shifts = np.random.default_rng(7).random((8, 3))  # as tests/test_voxel.py
+    exact = {"sc": math.pi / 6, "fcc": math.pi / (3 * math.sqrt(2))}
+    for f in fractions:
+        row = []
+        for kind, n in (("sc", 3), ("fcc", 2)):
+            for method in METHODS:
+                errs = []
+                for sh in shifts:
+                    pts, size = lattice(kind, n, sh)
+                    box = BoxBins([0, 0, 0], [size] * 3)
+                    v = sphere_volume_in_bins(pts, np.ones(len(pts)), box, 1, f, prism_z_range=(0, size),
+                                              prism_method=method)[0]
+                    errs.append(v / size**3 / exact[kind] - 1)
+                row.append(f"{np.sqrt(np.mean(np.square(errs))):.1e}")
+        print(f"| {f:.2f} | " + " | ".join(row) + " |")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--accuracy", action="store_true", help="Print the accuracy tables instead of the timings.")
     args = ap.parse_args(argv)
+    if args.accuracy:
+        accuracy()
+        return
     bench_scene("bed in the lower half (pipe half immersed)", 20000, 0.0, args.repeat)
     bench_scene("pipe buried (bed surface at y = +0.05 m)", None, 0.05, args.repeat)
 

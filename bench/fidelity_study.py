@@ -291,6 +291,37 @@ def analyse_variant(root: Path, variant: Variant) -> dict[str, Any]:
     return facts
 
 
+def wall_slip(folder: Path) -> dict[str, float]:
+    """How well the bed follows the drum: mean v_theta / (omega rho) of the beads whose centre is
+    within one mean diameter of the drum wall (1 = no slip; the issue reports about 0.5 for a
+    periodic slab without rolling resistance), and the same for the beads beside the end
+    plates (within one diameter of a plate), from the full dumps after the transient."""
+    import numpy as np
+
+    from drumlig.dump import read_frames
+    from drumlig.workspace import RunRecord
+
+    rec = RunRecord.load(folder)
+    d, g = rec.derived, rec.inputs["geometry"]
+    t_skip = rec.inputs["numerics"]["transient_revolutions"] * d["period"]
+    ratios, plates = [], []
+    full = sorted(folder.glob(rec.output["full_dumps"]))
+    for frame in read_frames(full, columns=rec.output["dump_columns"]):
+        if frame.timestep * d["dt"] < t_skip:
+            continue
+        x, y, z = frame["x"], frame["y"], frame["z"]
+        rho = np.hypot(x, y)
+        v_theta = (x * frame["vy"] - y * frame["vx"]) / np.maximum(rho, 1e-12)
+        follow = v_theta / (d["omega"] * np.maximum(rho, 1e-12))
+        near_drum = rho > g["drum_radius"] - d["diameter_mean"]
+        ratios.append(np.mean(follow[near_drum]))
+        if g["ends"] == "plates":
+            near_plate = (np.minimum(z, g["drum_length"] - z) < d["diameter_mean"]) & (rho > g["drum_radius"] / 2)
+            plates.append(np.mean(follow[near_plate]))
+    return {"wall_follow": float(np.mean(ratios)) if ratios else math.nan,
+            "plate_follow": float(np.mean(plates)) if plates else math.nan}
+
+
 def used_revolutions(variant: Variant, facts: dict[str, Any], folder: Path) -> float:
     from drumlig.workspace import RunRecord
 
@@ -322,6 +353,7 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
             run=v.name, label=v.label, knob=v.knob,
             engine_cpu_s=round(engine, 1), analysis_cpu_s=facts["analysis_cpu_s"],
             cpu_s=round(engine + facts["analysis_cpu_s"], 1),
+            **wall_slip(Path(facts["folder"])),
             pair_overlap=overlaps.get("pair_max_fraction"),
             wall_overlap=max((overlaps.get(k) or 0.0) for k in
                              ("drum_max_fraction", "pipe_max_fraction", "plates_max_fraction")),
@@ -337,7 +369,7 @@ COLUMNS = ["run", "knob", "label", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "c
            "speed_err", "speed_err_over_spread", "packing_err", "packing_err_over_spread",
            "speed_ref_spread", "packing_ref_spread", "regime", "under_share",
            "zone1_peak", "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent",
-           "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap"]
+           "wall_follow", "plate_follow", "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap"]
 
 
 def pareto_figure(rows: list[dict[str, Any]], path: Path) -> None:

@@ -1451,7 +1451,8 @@ class LocalRunner(Runner):
                 record.update(state="interrupted", end_time=_now(),
                               reason=f"runner stopped by {type(exc).__name__}: {exc}",
                               exit_status=None if proc is None else proc.returncode,
-                              wall_time_s=round(time.monotonic() - t_start, 3))
+                              wall_time_s=round(time.monotonic() - t_start, 3),
+                              cpu_time_s=getattr(proc, "cpu_time_s", None))
                 write_status(run_dir, record)
             raise
         finally:
@@ -1464,7 +1465,8 @@ class LocalRunner(Runner):
         wall = round(time.monotonic() - t_start, 3)
         if guard_reason is None and monitor.last_rotation_step is not None:
             record["last_step"] = monitor.last_rotation_step
-        record.update(exit_status=rc, end_time=_now(), wall_time_s=wall)
+        record.update(exit_status=rc, end_time=_now(), wall_time_s=wall,
+                      cpu_time_s=getattr(proc, "cpu_time_s", None))
         if guard_reason is None:
             for step, rotating in monitor.forced_restarts:
                 if _adopt_forced(run_dir, step, rotating):
@@ -1529,11 +1531,31 @@ class LocalRunner(Runner):
         raise EngineError(f"{run_dir.name}: LIGGGHTS failed: {reason}")
 
     def _wait(self, proc: subprocess.Popen[bytes]) -> int:
-        try:
-            return proc.wait(timeout=self.term_timeout)
-        except subprocess.TimeoutExpired:
-            _kill_tree(proc, signal.SIGKILL)
-            return proc.wait()
+        deadline = time.monotonic() + self.term_timeout
+        while True:
+            rc = _reap(proc)
+            if rc is not None:
+                return rc
+            if time.monotonic() > deadline:
+                _kill_tree(proc, signal.SIGKILL)
+                deadline = math.inf
+            time.sleep(0.02)
+
+
+def _reap(proc: subprocess.Popen[bytes]) -> int | None:
+    """The engine's exit code once it has exited (None before), reaped with ``wait4`` so that
+    its CPU time, and that of the ranks mpirun waited for, lands in ``proc.cpu_time_s``."""
+    if proc.returncode is not None:
+        return proc.returncode
+    try:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+    except ChildProcessError:  # reaped elsewhere (Popen.poll): the code is known, the usage lost
+        return proc.poll()
+    if pid == 0:
+        return None
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    proc.cpu_time_s = round(usage.ru_utime + usage.ru_stime, 3)  # type: ignore[attr-defined]
+    return proc.returncode
 
 
 class _RestartUnreadable(Exception):
@@ -1648,7 +1670,7 @@ def _signame(num: int) -> str:
 
 def _summary(rec: dict[str, Any]) -> dict[str, Any]:
     keys = ("state", "reason", "start_time", "end_time", "start_step", "last_step",
-            "resumed_from", "exit_status", "wall_time_s", "np", "engine_version")
+            "resumed_from", "exit_status", "wall_time_s", "cpu_time_s", "np", "engine_version")
     return {k: rec.get(k) for k in keys}
 
 

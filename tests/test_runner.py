@@ -447,6 +447,24 @@ for s in range(0, 1001, 100):
 """
 
 
+BURN_DECK = """
+header()
+row(0, 10, 0.1)
+t0 = time.process_time()
+while time.process_time() - t0 < 0.6:
+    pass
+row(1000, 10, 0.1)
+"""
+
+
+def test_cpu_time_of_the_engine_is_recorded(tmp_path, fake_engine):
+    run_dir = fake_run(tmp_path, BURN_DECK)
+    LocalRunner(engine=fake_engine).run(run_dir)
+    rec = read_status(run_dir)
+    assert rec["state"] == "done"
+    assert 0.6 <= rec["cpu_time_s"] <= rec["wall_time_s"] + 0.5
+
+
 def test_fake_run_done_with_progress(tmp_path, fake_engine):
     run_dir = fake_run(tmp_path, ROWS_DECK)
     seen: list[Progress] = []

@@ -231,7 +231,7 @@ def _random_bed(n, rng, size=0.05, r=0.004):
     return c, rad
 
 
-def test_prism_path_equals_general_path_on_aligned_bins():
+def test_prism_voxel_path_equals_general_path_on_aligned_bins():
     rng = np.random.default_rng(5)
     c, rad = _random_bed(60, rng)  # many overlaps
     h = 0.001
@@ -239,10 +239,161 @@ def test_prism_path_equals_general_path_on_aligned_bins():
     general = voxel_counts_in_bins(c, rad, box, box.n_bins, h)
     for s in (1, 8):
         prism = voxel_counts_in_bins(
-            c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), edge_subsamples=s
+            c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), edge_subsamples=s, prism_method="voxels"
         )
         np.testing.assert_allclose(prism, general, rtol=1e-12, atol=1e-9)
     assert np.all(general > 0)
+
+
+def test_column_path_agrees_with_the_voxel_paths():
+    """Same bins, same bed: the column path (exact z-chords) and the 3D voxels agree to within
+    the voxel error, and ever closer as h shrinks (measured max relative difference per bin
+    1.5e-2, 3.3e-3, 2.9e-4 at h = r/4, r/10, r/20)."""
+    rng = np.random.default_rng(5)
+    c, rad = _random_bed(60, rng)  # many overlaps
+    box = BoxBins([0.005, 0.01, 0.0], [0.045, 0.04, 0.05], (4, 3, 1))
+    diffs = []
+    for h in (0.001, 0.0004, 0.0002):
+        general = voxel_counts_in_bins(c, rad, box, box.n_bins, h)
+        voxels = voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), prism_method="voxels")
+        chords = voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05))
+        np.testing.assert_allclose(voxels, general, rtol=1e-12)
+        diffs.append(np.abs(chords / general - 1).max())
+    assert diffs[0] < 3e-2 and diffs[1] < 8e-3 and diffs[2] < 2e-3
+    assert diffs[2] < diffs[0]
+
+
+def _column_union_reference(c, rad, h, zr, origin=(0.0, 0.0, 0.0)):
+    """Union volume of spheres, the column path's rule written plainly: on every pixel of the
+    lattice, the exact union of the spheres' z-chords through its centre (sorted, merged),
+    clipped to ``zr``, times the pixel area."""
+    o = np.asarray(origin, dtype=float)
+    zlo, zhi = zr
+    i0, j0 = np.floor((c[:, :2] - rad[:, None] - o[:2]) / h).min(axis=0).astype(int)
+    i1, j1 = np.ceil((c[:, :2] + rad[:, None] - o[:2]) / h).max(axis=0).astype(int)
+    total = 0.0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            px, py = o[0] + (i + 0.5) * h, o[1] + (j + 0.5) * h
+            d2 = (c[:, 0] - px) ** 2 + (c[:, 1] - py) ** 2
+            ins = np.flatnonzero(d2 < rad**2)
+            if ins.size == 0:
+                continue
+            s = np.sqrt(rad[ins] ** 2 - d2[ins])
+            ivs = sorted(zip(np.clip(c[ins, 2] - s, zlo, zhi), np.clip(c[ins, 2] + s, zlo, zhi)))
+            end = -np.inf
+            for a, b in ivs:
+                if b > end:
+                    total += b - max(a, end)
+                    end = b
+    return total * h * h
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["pair", "chain", "triple point", "identical", "inside another", "dense cluster"],
+)
+def test_column_path_counts_overlaps_once(case):
+    """Overlapping spheres on the column path: the union of the chords of every column, exactly
+    (the rule of the path, compared with a plain per-column merge), wherever one, two or more
+    pairs overlap in a column; the z range cuts some of the spheres."""
+    r = 1.0
+    rng = np.random.default_rng(12)
+    if case == "pair":
+        c, rad = np.array([[0.0, 0.0, 0.0], [1.3, 0.4, 0.5]]), np.array([r, r])
+    elif case == "chain":  # A-B and B-C overlap, A-C do not
+        c, rad = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.8], [0.2, 0.1, 3.6]]), np.array([r, 1.1, r])
+    elif case == "triple point":  # three spheres sharing a region
+        c, rad = np.array([[0.0, 0.0, 0.0], [0.9, 0.0, 0.3], [0.4, 0.8, -0.2]]), np.array([r, 0.9, 1.2])
+    elif case == "identical":
+        c, rad = np.array([[0.3, 0.2, 0.1]] * 3), np.array([r, r, r])
+    elif case == "inside another":
+        c, rad = np.array([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]]), np.array([r, 0.4])
+    else:
+        c, rad = rng.uniform(0, 3, (25, 3)), r * rng.uniform(0.7, 1.3, 25)
+    c = c + 0.0371
+    zr = (-0.5, 2.9)
+    for h in (0.2, 0.13):
+        v = sphere_volume_in_bins(c, rad, one_bin, 1, h, prism_z_range=zr)[0]
+        assert v == pytest.approx(_column_union_reference(c, rad, h, zr), rel=1e-12)
+        assert v < sum(_column_union_reference(c[k : k + 1], rad[k : k + 1], h, zr) for k in range(len(c)))
+
+
+def test_column_path_union_of_two_spheres_and_lens():
+    r, d = 1.0, 1.0
+    c = np.array([[0.0, 0.0, 0.0], [d, 0.0, 0.0]]) + 0.0371
+    lens = math.pi * (4 * r + d) * (2 * r - d) ** 2 / 12
+    union = 2 * SPHERE * r**3 - lens
+    for axis in (0, 2):  # side by side, stacked along z (the chords then overlap on a long run)
+        cc = c[:, [0, 1, 2]] if axis == 0 else c[:, [1, 2, 0]]
+        v = sphere_volume_in_bins(cc, [r, r], one_bin, 1, r / 25, prism_z_range=(-3.0, 3.0))[0]
+        assert v == pytest.approx(union, rel=1e-3)
+
+
+def test_column_path_clips_chords_at_the_z_range():
+    """A sphere cut by an end of the z range: its chords are clipped exactly, so only the (x, y)
+    rule is left; the cap converges with h."""
+    r = 1.0
+    c = np.array([[0.123, -0.31, 0.0]])
+    errs = []
+    for f in (0.4, 0.2, 0.1):
+        for d in (-0.6, 0.0, 0.45):  # plane z = d (above the centre when d > 0)
+            v = sphere_volume_in_bins(c, [r], one_bin, 1, f, prism_z_range=(d, 5.0))[0]
+            errs.append((f, abs(v / cap(r, r - d) - 1)))
+            below = sphere_volume_in_bins(c, [r], one_bin, 1, f, prism_z_range=(-5.0, d))[0]
+            whole = sphere_volume_in_bins(c, [r], one_bin, 1, f, prism_z_range=(-5.0, 5.0))[0]
+            assert v + below == pytest.approx(whole, rel=1e-12)  # the two parts make the sphere
+    worst = {f: max(e for g, e in errs if g == f) for f in (0.4, 0.2, 0.1)}
+    assert worst[0.2] < 3e-2 and worst[0.1] < 1e-2
+
+
+def test_column_cache_gives_the_same_counts_and_is_reused():
+    rng = np.random.default_rng(21)
+    ring = RingField(0.02, 0.008, (0.0, 0.05), speed_scale=1.0)
+    cache = vx.ColumnCache()
+    h = 0.0008
+    for frame in range(4):
+        theta = rng.uniform(0, 2 * np.pi, 40)
+        rho = rng.uniform(0.018, 0.03, 40)
+        c = np.column_stack([rho * np.cos(theta), rho * np.sin(theta), rng.uniform(-0.004, 0.054, 40)])
+        rad = 0.004 * rng.uniform(0.9, 1.1, 40)
+        kw = {"prism_z_range": (0.0, 0.05), "origin": (0.0001, -0.0002, 0.0)}
+        plain = voxel_counts_in_bins(c, rad, ring.bin_of_point, 20, h, **kw)
+        cached = voxel_counts_in_bins(c, rad, ring.bin_of_point, 20, h, column_cache=cache, **kw)
+        np.testing.assert_allclose(cached, plain, rtol=1e-12, atol=1e-9)
+        assert plain.sum() > 0
+    assert cache.builds <= 2  # the window is grown (with a margin) at most once here
+    # another voxel size: another table; another binner: the cache starts afresh
+    voxel_counts_in_bins(c, rad, ring.bin_of_point, 20, h / 2, column_cache=cache, **kw)
+    builds = cache.builds
+    other = RingField(0.02, 0.004, (0.0, 0.05), speed_scale=1.0)
+    a = voxel_counts_in_bins(c, rad, other.bin_of_point, 20, h, column_cache=cache, **kw)
+    np.testing.assert_allclose(a, voxel_counts_in_bins(c, rad, other.bin_of_point, 20, h, **kw), rtol=1e-12)
+    assert cache.builds == builds + 1
+
+
+def test_ring_field_keeps_its_pixel_table_between_frames():
+    rng = np.random.default_rng(3)
+    ring = RingField(0.02, 0.008, (0.0, 0.05), voxel_size=0.0008, speed_scale=1.0)
+    for _ in range(3):
+        theta = rng.uniform(0, 2 * np.pi, 60)
+        rho = rng.uniform(0.019, 0.03, 60)
+        p = np.column_stack([rho * np.cos(theta), rho * np.sin(theta), rng.uniform(0, 0.05, 60)])
+        ring.compute(p, np.zeros_like(p), 0.004)
+    assert ring._pixel_bins().builds <= 2
+    ring.ring_width = 0.006  # geometry changed: new bins, new table
+    assert ring._pixel_bins().builds == 0
+
+
+def test_touching_pairs_both_searches_agree_with_brute_force():
+    rng = np.random.default_rng(8)
+    for c in (rng.uniform(0, 0.05, (150, 3)), rng.uniform(0, 1, (150, 3)) * [0.02, 0.02, 0.5]):
+        rad = 0.004 * rng.uniform(0.9, 1.1, len(c))
+        i, j = vx._touching_pairs(c, rad)
+        got = {tuple(sorted(p)) for p in zip(i.tolist(), j.tolist())}
+        d = np.linalg.norm(c[:, None] - c[None], axis=2)
+        want = {(a, b) for a, b in zip(*np.nonzero(d < rad[:, None] + rad[None])) if a < b}
+        assert got == want and len(got) == len(i) and got
 
 
 def test_slabs_give_the_same_counts(monkeypatch):
@@ -251,16 +402,19 @@ def test_slabs_give_the_same_counts(monkeypatch):
     box = BoxBins([0.0, 0.0, 0.0], [0.05, 0.05, 0.05], (3, 3, 2))
     h = 0.0007
     ref = voxel_counts_in_bins(c, rad, box, box.n_bins, h)
-    ref_p = voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05))
+    ref_p = {m: voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), prism_method=m)
+             for m in ("voxels", "chords")}
     monkeypatch.setattr(vx, "_BITMAP_LIMIT", 20000)
     monkeypatch.setattr(vx, "_SLAB_VOXELS", 5000)
     monkeypatch.setattr(vx, "_CHUNK_ELEMENTS", 3000)
+    monkeypatch.setattr(vx, "_WINDOW_LIMIT", 500)  # the column path's sparse (np.unique) branch
     np.testing.assert_array_equal(voxel_counts_in_bins(c, rad, box, box.n_bins, h), ref)
-    np.testing.assert_allclose(
-        voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05)),
-        ref_p,
-        rtol=1e-12,
-    )
+    for m, want in ref_p.items():
+        np.testing.assert_allclose(
+            voxel_counts_in_bins(c, rad, box, box.n_bins, h, prism_z_range=(0.0, 0.05), prism_method=m),
+            want,
+            rtol=1e-12,
+        )
 
 
 def test_origin_shift_changes_little_and_total_matches_union():
@@ -362,4 +516,10 @@ def test_bad_inputs_raise_typed_errors():
         sphere_volume_in_bins(c, [1, 1], lambda p: np.zeros(len(p)), 1, 0.1)  # float bins
     with pytest.raises(ConfigError):
         sphere_volume_in_bins(c, [1, 1], one_bin, 1, 1e-3)  # too many voxels per sphere
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 1, 1e-4, prism_z_range=(-1, 1))  # too many pixels
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 1, 0.1, prism_z_range=(1, 1))
+    with pytest.raises(ConfigError):
+        sphere_volume_in_bins(c, [1, 1], one_bin, 1, 0.1, prism_z_range=(-1, 1), prism_method="magic")
     assert sphere_volume_in_bins(np.zeros((0, 3)), [], one_bin, 3, 0.1).tolist() == [0, 0, 0]

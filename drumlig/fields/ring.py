@@ -9,8 +9,8 @@ counter-clockwise from +x seen from +z; bin k of ``n_bins`` covers
 
 * Velocities: a particle belongs to the bin holding its centre.
 * Packing: the solid volume of every sphere overlapping the ring, cut at the pipe surface, the
-  outer radius, the angular edges and the z range, counted on voxels
-  (:mod:`drumlig.fields.voxel`), over the bin's geometric volume
+  outer radius, the angular edges and the z range, from the spheres' z-chords on the (x, y)
+  voxel lattice (:mod:`drumlig.fields.voxel`, column path), over the bin's geometric volume
   ``(pi / 10) / 2 * ((Rp + w)^2 - Rp^2) * (zhi - zlo)``.
 
 :class:`RingField` does one frame; :class:`RingAverage` averages frames over each drum revolution,
@@ -29,6 +29,7 @@ from drumlig.errors import AnalysisError, ConfigError, NotComputedError
 from drumlig.fields.voxel import (
     DEFAULT_EDGE_SUBSAMPLES,
     DEFAULT_VOXEL_FRACTION,
+    ColumnCache,
     annular_sector_volume,
     default_voxel_size,
     voxel_counts_in_bins,
@@ -138,6 +139,7 @@ class RingField:
             raise ConfigError(f"voxel_origin must have 3 coordinates, got {voxel_origin!r}")
         self._voxel_used: float | None = self.voxel_size
         self._res: dict[str, np.ndarray] | None = None
+        self._column_cache: tuple[tuple, ColumnCache] | None = None
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -206,6 +208,14 @@ class RingField:
         zlo, zhi = self.length_range
         inside = (rho >= self.pipe_radius) & (rho < self.r_outer) & (z >= zlo) & (z < zhi)
         return np.where(inside, self.angular_bin(x, y), -1)
+
+    def _pixel_bins(self) -> ColumnCache:
+        """Pixel -> bin shares of this ring's bins, kept between frames (the voxel lattice and the
+        bins are fixed in space); started afresh if the ring's geometry was changed."""
+        geometry = (self.pipe_radius, self.ring_width, self.length_range, self.n_bins)
+        if self._column_cache is None or self._column_cache[0] != geometry:
+            self._column_cache = (geometry, ColumnCache())
+        return self._column_cache[1]
 
     # ------------------------------------------------------------------ compute
     def compute(self, positions, velocities, radii=None, *, packing: bool | None = None) -> "RingField":
@@ -281,6 +291,7 @@ class RingField:
                     h,
                     origin=self.voxel_origin,
                     prism_z_range=self.length_range,
+                    column_cache=self._pixel_bins(),
                 )
                 solid = cnt * h**3
             else:

@@ -64,6 +64,7 @@ machine).
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Callable, Sequence
 
 import numpy as np
@@ -75,6 +76,7 @@ __all__ = [
     "DEFAULT_EDGE_SUBSAMPLES_3D",
     "DEFAULT_VOXEL_FRACTION",
     "BoxBins",
+    "ColumnCache",
     "annular_sector_volume",
     "default_voxel_size",
     "sphere_volume_in_bins",
@@ -191,17 +193,28 @@ class ColumnCache:
         self._binner: tuple | None = None
         self.builds = 0  # tables built so far (a table is rebuilt when the spheres leave its window)
 
-    def _binner_id(self, bin_of_point) -> tuple:
+    def _same_binner(self, bin_of_point) -> bool:
+        """Whether ``bin_of_point`` is the binner of the tables (a bound method counts as the
+        same when its object and function are; the object is held by a weak reference)."""
         owner = getattr(bin_of_point, "__self__", None)
-        return (owner, getattr(bin_of_point, "__func__", bin_of_point))
+        func = getattr(bin_of_point, "__func__", bin_of_point)
+        if self._binner is not None:
+            ref, f = self._binner
+            held = ref() if isinstance(ref, weakref.ref) else ref
+            if f is func and held is owner:
+                return True
+        try:
+            ref = weakref.ref(owner) if owner is not None else None
+        except TypeError:
+            ref = owner
+        self._binner = (ref, func)
+        return False
 
     def table(self, bin_of_point, n_bins, h, o, z_mid, s_sub, need_lo, need_hi) -> "_PixelTable | None":
         """The table of this lattice covering pixels ``need_lo .. need_hi`` (inclusive), or None
         when that window would be too large to tabulate."""
-        ident = self._binner_id(bin_of_point)
-        if self._binner is None or self._binner[0] is not ident[0] or self._binner[1] is not ident[1]:
+        if not self._same_binner(bin_of_point):
             self._tables.clear()
-            self._binner = ident
         key = (int(n_bins), float(h), float(o[0]), float(o[1]), float(z_mid), int(s_sub))
         tab = self._tables.get(key)
         if tab is not None and np.all(need_lo >= tab.lo) and np.all(need_hi < tab.lo + tab.shape):
@@ -308,10 +321,25 @@ def _chords(ix, iy, x, y, z, rr2, zlo, zhi):
     through the centre of pixel ``(ix, iy)``, clipped to ``[zlo, zhi]``; ``hi = lo`` outside."""
     dx = ix + 0.5 - x
     dy = iy + 0.5 - y
-    s = np.sqrt(np.maximum(rr2 - (dx * dx + dy * dy), 0.0))
-    lo = np.clip(z - s, zlo, zhi)
-    hi = np.clip(z + s, lo, zhi)
+    s = np.sqrt(np.maximum(rr2 - dx * dx - dy * dy, 0.0))
+    lo = np.minimum(np.maximum(z - s, zlo), zhi)
+    hi = np.maximum(np.minimum(z + s, zhi), lo)
     return lo, hi
+
+
+def _size_groups(m: np.ndarray) -> list[np.ndarray]:
+    """Indices grouped by extent ``m``; a group is padded to its largest extent, so extents are
+    merged while the padding wastes less than half again the work (fewer, larger NumPy calls)."""
+    vals = np.unique(m)
+    cuts, first = [], int(vals[0])
+    for v in vals[1:].tolist():
+        if v * v > 1.5 * first * first:
+            cuts.append(v)
+            first = v
+    if not cuts:
+        return [np.arange(m.size)]
+    order = np.argsort(m, kind="stable")
+    return np.split(order, np.searchsorted(m[order], cuts))
 
 
 def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndarray:
@@ -324,9 +352,9 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
     keep = (r > 0) & (c[:, 2] + r > zlo) & (c[:, 2] - r < zhi)
     if not np.any(keep):
         return counts
-    c, r = c[keep], r[keep]
-    x, y = (c[:, 0] - o[0]) / h, (c[:, 1] - o[1]) / h
-    z = (c[:, 2] - o[2]) / h
+    if not np.all(keep):
+        c, r = c[keep], r[keep]
+    x, y, z = ((c - o) / h).T
     zl, zh = (zlo - o[2]) / h, (zhi - o[2]) / h
     rr = r / h
     lo, hi = _disk_pixels(x, y, rr)
@@ -346,68 +374,93 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
     z_mid = 0.5 * (zlo + zhi)
     tab = None if cache is None else cache.table(bin_of_point, n_bins, h, o, z_mid, s_sub, need_lo, need_hi)
     w_lo = need_lo if tab is None else tab.lo
-    w_shape = need_hi - need_lo + 1 if tab is None else tab.shape
-    ny = int(w_shape[1])
-    npix = int(w_shape[0]) * ny
+    w_hi = need_hi if tab is None else tab.lo + tab.shape - 1
+    ny = int(w_hi[1] - w_lo[1] + 1)
+    npix = int(w_hi[0] - w_lo[0] + 1) * ny
+    dense = npix <= _WINDOW_LIMIT
     rr2 = rr * rr
+    ends = (z - rr < zl) | (z + rr > zh)  # chords to clip at the ends of the z range
 
-    # 1. Chords of every sphere through the pixels of its disk, summed per pixel.
+    # 1. Chords of every sphere through the pixels of its disk (padded to the group's extent:
+    #    the padding and the pixels outside the disk get length 0), summed per pixel. A padded
+    #    pixel may fall outside the window (its key then points past a row or past the window,
+    #    with length 0): the dense array has room for that.
+    m_max = int(m_all.max())
+    n_alloc = npix + m_max * (ny + 1)
+    col = np.zeros(n_alloc) if dense else None
     keys, lens = [], []
-    inner = (z - rr >= zl) & (z + rr <= zh)  # no end clipping needed
-    order = np.lexsort((~inner, m_all))
-    m_sorted = m_all[order]
-    cut = np.flatnonzero(np.diff(m_sorted) | np.diff(inner[order])) + 1
-    for g_all in np.split(order, cut):
-        m = int(m_all[g_all[0]])
+    base = (lo[:, 0] - w_lo[0]) * ny + (lo[:, 1] - w_lo[1])
+    for g_all in _size_groups(m_all):
+        m = int(m_all[g_all].max())
         per = max(1, _CHUNK_ELEMENTS // (m * m))
         ar = np.arange(m)
+        template = ar[:, None] * ny + ar[None, :]
         for g0 in range(0, g_all.size, per):
             g = g_all[g0 : g0 + per]
-            px = lo[g, 0][:, None] + ar
-            py = lo[g, 1][:, None] + ar
-            dx = px + 0.5 - x[g][:, None]
-            dy = py + 0.5 - y[g][:, None]
+            dx = lo[g, 0][:, None] + (ar + 0.5) - x[g][:, None]
+            dy = lo[g, 1][:, None] + (ar + 0.5) - y[g][:, None]
             dx *= dx
             dy *= dy
-            dx[ar >= ext[g, 0][:, None]] = np.inf
+            dx[ar >= ext[g, 0][:, None]] = np.inf  # padding: no chord
             dy[ar >= ext[g, 1][:, None]] = np.inf
-            s2 = rr2[g][:, None, None] - dx[:, :, None] - dy[:, None, :]
-            inside = s2 > 0
-            s = np.sqrt(s2[inside])
-            k = ((px - w_lo[0]) * ny)[:, :, None] + (py - w_lo[1])[:, None, :]
-            keys.append(k[inside])
-            if inner[g[0]]:
-                lens.append(2.0 * s)
+            s = (rr2[g][:, None] - dx)[:, :, None] - dy[:, None, :]
+            np.maximum(s, 0.0, out=s)
+            np.sqrt(s, out=s)
+            length = s + s
+            e = np.flatnonzero(ends[g])
+            if e.size:
+                zc = z[g[e]][:, None, None]
+                a = np.minimum(np.maximum(zc - s[e], zl), zh)
+                length[e] = np.maximum(np.minimum(zc + s[e], zh), a) - a
+            k = (base[g][:, None, None] + template).ravel()
+            if dense:
+                col += np.bincount(k, weights=length.ravel(), minlength=n_alloc)
             else:
-                zc = np.broadcast_to(z[g][:, None, None], inside.shape)[inside]
-                zlo_c = np.clip(zc - s, zl, zh)
-                lens.append(np.clip(zc + s, zlo_c, zh) - zlo_c)
-    keys = np.concatenate(keys)
-    lens = np.concatenate(lens)
+                nz = length.ravel() > 0
+                keys.append(k[nz])
+                lens.append(length.ravel()[nz])
 
     # 2. Overlapping spheres: remove the double-counted part of every column they share.
     ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny)
 
     # 3. Columns to bins.
-    if tab is not None:
-        col = np.bincount(keys, weights=lens, minlength=npix)
+    if dense:
+        col = col[:npix]
         if ckeys.size:
             col -= np.bincount(ckeys, weights=corr, minlength=npix)
-        return tab.counts(col, n_bins)
-    if npix <= _WINDOW_LIMIT:
-        col = np.bincount(keys, weights=lens, minlength=npix)
-        if ckeys.size:
-            col -= np.bincount(ckeys, weights=corr, minlength=npix)
+        if tab is not None:
+            return tab.counts(col, n_bins)
         upix = np.flatnonzero(col > 0)
         col = col[upix]
     else:
-        upix, inv = np.unique(keys, return_inverse=True)
-        col = np.bincount(inv, weights=lens, minlength=upix.size)
+        upix, inv = np.unique(np.concatenate(keys), return_inverse=True)
+        col = np.bincount(inv, weights=np.concatenate(lens), minlength=upix.size)
         if ckeys.size:
             col -= np.bincount(np.searchsorted(upix, ckeys), weights=corr, minlength=upix.size)
     ix, iy = np.divmod(upix, ny)
     idx, bins, w = _pixel_shares(bin_of_point, n_bins, ix + w_lo[0], iy + w_lo[1], o, h, z_mid, s_sub)
     return np.bincount(bins, weights=col[idx] * w, minlength=n_bins)
+
+
+def _touching_pairs(c, r) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``i < j`` of overlapping spheres (``|c_i - c_j| < r_i + r_j``)."""
+    reach = 2.0 * float(r.max())
+    order = np.argsort(c[:, 2], kind="stable")
+    zs = c[order, 2]
+    n_after = np.searchsorted(zs, zs + reach, side="right") - np.arange(1, zs.size + 1)
+    if int(n_after.sum()) <= 64 * zs.size:  # a sweep along z: cheap when the set is long in z
+        a = np.repeat(np.arange(zs.size), n_after)
+        b = np.arange(a.size) - np.repeat(np.cumsum(n_after) - n_after, n_after) + a + 1
+        xs, ys, rs = c[order, 0], c[order, 1], r[order]
+    else:
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(c).query_pairs(reach, output_type="ndarray")
+        a, b = pairs[:, 0], pairs[:, 1]
+        order, xs, ys, zs, rs = np.arange(len(r)), c[:, 0], c[:, 1], c[:, 2], r
+    ex, ey, ez, sr = xs[b] - xs[a], ys[b] - ys[a], zs[b] - zs[a], rs[a] + rs[b]
+    hit = np.flatnonzero(ex * ex + ey * ey + ez * ez < sr * sr)
+    return order[a[hit]], order[b[hit]]
 
 
 def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
@@ -418,20 +471,12 @@ def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
     chords overlap for one pair only loses that overlap; where several pairs overlap in one
     column, the chords involved are merged exactly (sorted, union length).
     """
-    from scipy.spatial import cKDTree
-
     empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
     if len(r) < 2:
         return empty
-    pairs = cKDTree(c).query_pairs(2.0 * float(r.max()), output_type="ndarray")
-    if pairs.size == 0:
+    i, j = _touching_pairs(c, r)
+    if i.size == 0:
         return empty
-    i, j = pairs[:, 0], pairs[:, 1]
-    dvec = c[j] - c[i]
-    hit = np.einsum("ij,ij->i", dvec, dvec) < (r[i] + r[j]) ** 2
-    if not np.any(hit):
-        return empty
-    i, j = i[hit], j[hit]
     # Bounding box of the lens' (x, y) shadow: inside both disks and, when the plane of the
     # circle where the spheres meet lies between the centres, inside that circle's disk.
     ri, rj = np.sqrt(rr2[i]), np.sqrt(rr2[j])
@@ -443,19 +488,18 @@ def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
     safe = np.where(dv > 0, dv, 1.0)
     t = (dv * dv + rr2[i] - rr2[j]) / (2.0 * safe)  # from centre i to the plane of the circle
     between = (dv > np.abs(ri - rj)) & (t >= 0) & (t <= dv)
-    if np.any(between):
-        a = np.sqrt(np.maximum(rr2[i] - t * t, 0.0))
-        f = t / safe
-        lo_m, hi_m = _disk_pixels(x[i] + f * ex, y[i] + f * ey, a)
-        lo = np.where(between[:, None], np.maximum(lo, lo_m), lo)
-        hi = np.where(between[:, None], np.minimum(hi, hi_m), hi)
-    n = np.clip(hi - lo + 1, 0, None)
+    a = np.sqrt(np.maximum(rr2[i] - t * t, 0.0))
+    f = t / safe
+    lo_m, hi_m = _disk_pixels(x[i] + f * ex, y[i] + f * ey, a)
+    lo = np.where(between[:, None], np.maximum(lo, lo_m), lo)
+    hi = np.where(between[:, None], np.minimum(hi, hi_m), hi)
+    n = np.maximum(hi - lo + 1, 0)
     size = n[:, 0] * n[:, 1]
-    if size.sum() == 0:
+    total = int(size.sum())
+    if total == 0:
         return empty
     rep = np.repeat(np.arange(size.size), size)
-    start = np.cumsum(size) - size
-    local = np.arange(rep.size) - start[rep]
+    local = np.arange(total) - np.repeat(np.cumsum(size) - size, size)
     qx, qy = np.divmod(local, n[rep, 1])
     qx += lo[rep, 0]
     qy += lo[rep, 1]
@@ -463,36 +507,35 @@ def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
     lo_a, hi_a = _chords(qx, qy, x[pi], y[pi], z[pi], rr2[pi], zl, zh)
     lo_b, hi_b = _chords(qx, qy, x[pj], y[pj], z[pj], rr2[pj], zl, zh)
     ov = np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b)
-    pos = ov > 0
-    if not np.any(pos):
+    pos = np.flatnonzero(ov > 0)
+    if pos.size == 0:
         return empty
     key = (qx[pos] - w_lo[0]) * ny + (qy[pos] - w_lo[1])
-    ov, pi, pj, qx, qy = ov[pos], pi[pos], pj[pos], qx[pos], qy[pos]
+    ov, pi, pj = ov[pos], pi[pos], pj[pos]
     order = np.argsort(key, kind="stable")
     ks = key[order]
     same = ks[1:] == ks[:-1]
+    if not np.any(same):
+        return key, ov
     multi = np.zeros(ks.size, dtype=bool)
     multi[1:] |= same
     multi[:-1] |= same
     single = order[~multi]
-    if not np.any(multi):
-        return key[single], ov[single]
     # Columns where several pairs overlap: exact union of the chords involved.
     mr = order[multi]
     n_s = len(r)
     comb = np.unique(np.concatenate([key[mr] * n_s + pi[mr], key[mr] * n_s + pj[mr]]))
     ck, cs = np.divmod(comb, n_s)
-    cx_, cy_ = np.divmod(ck, ny)
-    clo, chi = _chords(cx_ + w_lo[0], cy_ + w_lo[1], x[cs], y[cs], z[cs], rr2[cs], zl, zh)
+    cx, cy = np.divmod(ck, ny)
+    clo, chi = _chords(cx + w_lo[0], cy + w_lo[1], x[cs], y[cs], z[cs], rr2[cs], zl, zh)
     ucol, grp = np.unique(ck, return_inverse=True)
     o2 = np.lexsort((clo, grp))
-    g2, a2, b2 = grp[o2], clo[o2] - zl, chi[o2] - zl
-    off = g2 * (zh - zl + 1.0)
-    a2, b2 = a2 + off, b2 + off
+    off = grp[o2] * (zh - zl + 1.0)  # keeps the columns apart on one axis
+    a2, b2 = clo[o2] - zl + off, chi[o2] - zl + off
     prev = np.concatenate([[-np.inf], np.maximum.accumulate(b2)[:-1]])
-    union = np.bincount(g2, weights=np.clip(b2 - np.maximum(a2, prev), 0.0, None), minlength=ucol.size)
-    total = np.bincount(g2, weights=b2 - a2, minlength=ucol.size)
-    return np.concatenate([key[single], ucol]), np.concatenate([ov[single], total - union])
+    union = np.bincount(grp[o2], weights=np.maximum(b2 - np.maximum(a2, prev), 0.0), minlength=ucol.size)
+    summed = np.bincount(grp[o2], weights=b2 - a2, minlength=ucol.size)
+    return np.concatenate([key[single], ucol]), np.concatenate([ov[single], summed - union])
 
 
 def voxel_counts_in_bins(
@@ -505,12 +548,15 @@ def voxel_counts_in_bins(
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
     edge_subsamples: int | None = None,
+    prism_method: str = "chords",
+    column_cache: ColumnCache | None = None,
 ) -> np.ndarray:
     """Number of unique solid voxels in each bin, shape ``(n_bins,)`` float.
 
     Same arguments as :func:`sphere_volume_in_bins`, which multiplies this by ``voxel_size**3``.
-    Whole numbers on the general path; on the prism path a voxel in an end layer or in a column
-    straddling a bin edge counts fractionally.
+    Whole numbers on the general path; on the prism paths fractional (the column path counts
+    solid length along z; the voxel path counts the end layers and the columns straddling a bin
+    edge fractionally).
     """
     c, r = _check_spheres(centres, radii)
     h = float(voxel_size)
@@ -526,9 +572,16 @@ def voxel_counts_in_bins(
         s_sub = int(edge_subsamples)
     if s_sub < 1:
         raise ConfigError(f"edge_subsamples must be >= 1, got {edge_subsamples!r}")
+    if prism_method not in ("chords", "voxels"):
+        raise ConfigError(f"prism_method must be 'chords' or 'voxels', got {prism_method!r}")
     counts = np.zeros(n_bins, dtype=np.float64)
     if len(r) == 0:
         return counts
+    if prism_z_range is not None and prism_method == "chords":
+        zr = tuple(float(v) for v in prism_z_range)
+        if not zr[1] > zr[0]:
+            raise ConfigError(f"prism_z_range needs zhi > zlo, got {prism_z_range!r}")
+        return _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, column_cache)
 
     rel = (c - o) / h  # centres in voxel units
     rr = r / h
@@ -624,6 +677,8 @@ def sphere_volume_in_bins(
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
     edge_subsamples: int | None = None,
+    prism_method: str = "chords",
+    column_cache: ColumnCache | None = None,
 ) -> np.ndarray:
     """Solid volume (m^3) of the union of spheres inside each bin, counted on voxels.
 
@@ -669,6 +724,8 @@ def sphere_volume_in_bins(
         origin=origin,
         prism_z_range=prism_z_range,
         edge_subsamples=edge_subsamples,
+        prism_method=prism_method,
+        column_cache=column_cache,
     )
     return counts * float(voxel_size) ** 3
 
