@@ -18,8 +18,12 @@ the averaged packing profile between the methods and the cost of a cached re-ana
 read, its ``analysis/`` folder is rewritten). Every figure is the best of ``--repeat`` calls, the
 methods interleaved: on a loaded machine compare the ratios within one run of the script.
 
+The synthetic bed does not move between frames: its revolution-to-revolution spread is zero and
+the change between methods is that of one frame, not averaged over frames as on a real run.
+``--packing-every 1,2,4`` times ``AnalysisOptions.packing_every`` too.
+
 Run: ``python bench/bench_analysis.py [--revolutions N] [--keep DIR] [--run DIR] [--repeat N]
-[--fractions 0.4,0.2,0.1]``.
+[--fractions 0.4,0.2,0.1] [--methods chords,voxels] [--packing-every 1]``.
 """
 
 from __future__ import annotations
@@ -115,12 +119,12 @@ def particle_frames(result) -> int:
     return sum(e.natoms for e in entries if (e.path.name, e.timestep) in used and not e.path.name.startswith("settled"))
 
 
-def timed_analysis(run: Path, voxel_size: float, method: str) -> dict:
+def timed_analysis(run: Path, voxel_size: float, method: str, packing_every: int = 1) -> dict:
     clock = VoxelClock(method)
     ring_module.voxel_counts_in_bins = clock
     try:
         t0 = time.perf_counter()
-        result = analyse_run(run, AnalysisOptions(voxel_size=voxel_size), force=True)
+        result = analyse_run(run, AnalysisOptions(voxel_size=voxel_size, packing_every=packing_every), force=True)
         whole = time.perf_counter() - t0
     finally:
         ring_module.voxel_counts_in_bins = clock.real
@@ -129,51 +133,56 @@ def timed_analysis(run: Path, voxel_size: float, method: str) -> dict:
     return {"t": t, "result": result}
 
 
-def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels")) -> None:
+def rel_l2(a, b) -> float:
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels"), every=(1,)) -> None:
     rec = RunRecord.load(run)
     r_mean = rec.derived["radius_mean"]
     analyse_run(run, AnalysisOptions(revolutions=1), force=True)  # warm-up: imports, font cache
+    cases = [(f, m, k) for f in fractions for m in methods for k in every]
     best: dict[tuple, dict] = {}
     last: dict[tuple, object] = {}
     for _ in range(repeat):
-        for f in fractions:
-            for method in methods:
-                out = timed_analysis(run, f * r_mean, method)
-                b = best.setdefault((f, method), {})
-                for k, v in out["t"].items():
-                    b[k] = min(b.get(k, float("inf")), v)
-                last[(f, method)] = out["result"]
-    print(f"best of {repeat} calls each, methods interleaved\n")
-    print("| voxel h | h / r | method | frames | particle-frames | frame passes s | particle-frames / s (passes) | "
-          "whole call s | particle-frames / s (whole) | reading | ring w/o voxels | voxels | ms per ring frame | "
-          "section | outputs | voxel share of passes | voxel share of the call |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for f in fractions:
-        for method in methods:
-            t = best[(f, method)]
-            result = last[(f, method)]
-            passes = t["ring"] + t["section"]
-            reading = t["ring_reading"] + t["section_reading"]
-            pf = particle_frames(result)
-            nf = len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
-            ring_only = max(t["ring"] - t["ring_reading"] - t["voxels"], 0.0)
-            per_frame = t["voxels"] / max(t["voxel_calls"], 1) * 1e3
-            print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {method} | {nf} | {pf} | {passes:.2f} | {pf / passes:.3g} | "
-                  f"{t['whole']:.2f} | {pf / t['whole']:.3g} | {reading:.2f} s | {ring_only:.2f} s | "
-                  f"{t['voxels']:.3f} s | {per_frame:.2f} | {t['section'] - t['section_reading']:.2f} s | "
-                  f"{t['outputs']:.2f} s | {t['voxels'] / passes:.0%} | {t['voxels'] / t['whole']:.1%} |")
-    if len(methods) > 1:
-        print("\npacking profile (mean over revolutions, per bin), chords against voxels:")
-        print("| voxel h | rel. L2 change | max abs change | rev-to-rev spread (rel. L2 of packing_std) |")
-        print("|---|---|---|---|")
-        for f in fractions:
-            a = last[(f, "chords")].profile["packing"].to_numpy()
-            b = last[(f, "voxels")].profile["packing"].to_numpy()
-            sd = last[(f, "chords")].profile["packing_std"].to_numpy()
-            print(f"| {f * r_mean * 1e3:.2f} mm | {np.linalg.norm(a - b) / np.linalg.norm(b):.2e} | "
-                  f"{np.abs(a - b).max():.1e} | {np.linalg.norm(sd) / np.linalg.norm(b):.4f} |")
+        for case in cases:
+            f, method, k = case
+            out = timed_analysis(run, f * r_mean, method, k)
+            b = best.setdefault(case, {})
+            for key, v in out["t"].items():
+                b[key] = min(b.get(key, float("inf")), v)
+            last[case] = out["result"]
+    print(f"best of {repeat} calls each, cases interleaved\n")
+    print("| voxel h | h / r | method | packing every | frames | particle-frames | frame passes s | "
+          "particle-frames / s (passes) | whole call s | particle-frames / s (whole) | reading | ring w/o voxels | "
+          "voxels | ms per voxel frame | section | outputs | voxel share of passes | voxel share of the call |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for case in cases:
+        f, method, k = case
+        t, result = best[case], last[case]
+        passes = t["ring"] + t["section"]
+        reading = t["ring_reading"] + t["section_reading"]
+        pf = particle_frames(result)
+        nf = len(result.record["frames_used"]["ring"]) + len(result.record["frames_used"]["full"])
+        ring_only = max(t["ring"] - t["ring_reading"] - t["voxels"], 0.0)
+        per_frame = t["voxels"] / max(t["voxel_calls"], 1) * 1e3
+        print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {method} | {k} | {nf} | {pf} | {passes:.2f} | "
+              f"{pf / passes:.3g} | {t['whole']:.2f} | {pf / t['whole']:.3g} | {reading:.2f} s | {ring_only:.2f} s | "
+              f"{t['voxels']:.3f} s | {per_frame:.2f} | {t['section'] - t['section_reading']:.2f} s | "
+              f"{t['outputs']:.2f} s | {t['voxels'] / passes:.0%} | {t['voxels'] / t['whole']:.1%} |")
+    print("\npacking profile (mean over revolutions, 20 bins): change (rel. L2, max abs) against the first "
+          "method, packing every frame; rev-to-rev spread = rel. L2 of packing_std")
+    print("| voxel h | method | packing every | rel. L2 change | max abs change | rev-to-rev spread |")
+    print("|---|---|---|---|---|---|")
+    for f, method, k in cases:
+        a = last[(f, method, k)].profile
+        b = last[(f, methods[0], every[0])].profile["packing"].to_numpy()
+        pk = a["packing"].to_numpy()
+        print(f"| {f * r_mean * 1e3:.2f} mm | {method} | {k} | {rel_l2(pk, b):.2e} | {np.abs(pk - b).max():.1e} | "
+              f"{np.linalg.norm(a['packing_std'].to_numpy()) / np.linalg.norm(b):.4f} |")
+    analyse_run(run, AnalysisOptions(), force=True)  # leave the default analysis in the run folder
     t0 = time.perf_counter()
-    cached = analyse_run(run, AnalysisOptions(voxel_size=fractions[-1] * r_mean))
+    cached = analyse_run(run, AnalysisOptions())
     print(f"\ncached re-analysis: {time.perf_counter() - t0:.3f} s (from cache: {cached.from_cache})")
 
 
@@ -186,13 +195,15 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3, help="Calls per case; the best is printed.")
     ap.add_argument("--fractions", default="0.4,0.2,0.1", help="Voxel sizes as fractions of the mean radius.")
     ap.add_argument("--methods", default="chords,voxels", help="Prism methods to time (chords, voxels).")
+    ap.add_argument("--packing-every", default="1", help="Values of AnalysisOptions.packing_every to time.")
     args = ap.parse_args(argv)
     fractions = tuple(float(v) for v in args.fractions.split(","))
     methods = tuple(m.strip() for m in args.methods.split(","))
+    every = tuple(int(v) for v in args.packing_every.split(","))
     if args.run is not None:
         rec = RunRecord.load(args.run)
         print(f"run {args.run}: {rec.derived.get('n_particles', '?')} particles\n")
-        bench(args.run, fractions, args.repeat, methods)
+        bench(args.run, fractions, args.repeat, methods, every)
         return
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
@@ -202,7 +213,7 @@ def main(argv=None):
         print(f"synthetic paper-scale run: {n} particles, {args.revolutions} revolution(s), "
               f"ring dumps every {rec.derived['ring_dump_every']} steps, full every {rec.derived['full_dump_every']} "
               f"(written in {time.perf_counter() - t0:.1f} s)\n")
-        bench(run, fractions, args.repeat, methods)
+        bench(run, fractions, args.repeat, methods, every)
 
 
 if __name__ == "__main__":

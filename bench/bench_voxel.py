@@ -26,6 +26,7 @@ Run: ``python bench/bench_voxel.py [--repeat N] [--accuracy]``.
 from __future__ import annotations
 
 import argparse
+import functools
 import io
 import math
 import sys
@@ -203,19 +204,21 @@ def _one_bin(points):
     return np.zeros(len(points), dtype=np.int64)
 
 
+@functools.lru_cache(maxsize=1)
+def _voxel_tests():
+    """``tests/test_voxel.py`` as a module (its lattices make the tables of those tests)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tests" / "test_voxel.py"
+    spec = importlib.util.spec_from_file_location("_test_voxel", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def lattice(kind, n, shift, r=1.0):
-    """Touching SC or FCC lattice covering a box of ``n`` cells, shifted by ``shift`` cells."""
-    if kind == "sc":
-        a = 2 * r
-        basis = np.zeros((1, 3))
-    else:
-        a = 2 * math.sqrt(2) * r
-        basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
-    g = np.stack(np.meshgrid(*[np.arange(-1, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    pts = ((g[:, None, :] + basis[None]) * a).reshape(-1, 3) + np.asarray(shift) * a
-    size = a * n
-    keep = np.all((pts > -r) & (pts < size + r), axis=1)
-    return pts[keep], size
+    """The touching SC / FCC lattice of ``tests/test_voxel.py`` over a box of ``n`` cells."""
+    return _voxel_tests()._lattice(kind, n, shift, r)
 
 
 def accuracy(fractions=(0.4, 0.2, 0.1, 0.05), n_spheres=400):

@@ -68,27 +68,33 @@ def _v(name: str, knob: str, label: str, **sections: dict[str, Any]) -> Variant:
 
 
 SLAB = {"drum_length": 0.04}
+HALF = {"drum_length": 0.08}
+PERIODIC = {**SLAB, "ends": "periodic"}
+DT2 = {"dt_fraction": 0.2}
+# The time step is varied from the reference; the geometry, stiffness and mesh knobs are varied
+# from the dt 0.2 run (``against``), which costs a quarter of the reference: on two cores the
+# reference alone is an hour, so that is what the study could afford.
 RUN_VARIANTS = [
     _v("ref", "reference", "reference: full drum, dt 0.05 t_c, 4 rev"),
-    _v("dt0.20", "dt_fraction", "dt 0.2 t_c", numerics={"dt_fraction": 0.2}),
-    _v("short5", "drum", "5 d drum with plates", geometry=SLAB),
-    _v("slab5", "drum", "5 d periodic slab", geometry={**SLAB, "ends": "periodic"}),
-    _v("slab5_rr0.1", "drum", "5 d periodic slab, rolling 0.1",
-       geometry={**SLAB, "ends": "periodic"}, numerics={"rolling_friction": 0.1}),
-    _v("stiff0.1", "stiffness", "stiffness x0.1", numerics={"stiffness_scale": 0.1}),
-    _v("dt0.10", "dt_fraction", "dt 0.1 t_c (standard)", numerics={"dt_fraction": 0.1}),
-    _v("short5_dt0.2", "combination", "5 d drum, dt 0.2 t_c",
-       geometry=SLAB, numerics={"dt_fraction": 0.2}),
+    _v("dt0.20", "dt_fraction", "dt 0.2 t_c", numerics=DT2),
+    _v("short5_dt0.2", "drum", "5 d drum with plates, dt 0.2", geometry=SLAB, numerics=DT2),
     _v("short5_dt0.2_stiff0.1", "combination", "5 d drum, dt 0.2 t_c, stiffness x0.1",
-       geometry=SLAB, numerics={"dt_fraction": 0.2, "stiffness_scale": 0.1}),
-    _v("mesh_coarse_dt0.10", "mesh", "coarse mesh (26/16 facets), dt 0.1 t_c",
-       numerics={"dt_fraction": 0.1, "mesh_size": 0.05, "min_segments": 16}),
+       geometry=SLAB, numerics={**DT2, "stiffness_scale": 0.1}),
     _v("half10_dt0.2_rev3", "combination", "10 d drum, dt 0.2 t_c, 3 rev",
-       geometry={"drum_length": 0.08}, numerics={"dt_fraction": 0.2, "revolutions": 3.0}),
-    _v("half10_dt0.2_stiff0.3_rev3", "combination", "10 d drum, dt 0.2 t_c, stiffness x0.3, 3 rev",
-       geometry={"drum_length": 0.08},
-       numerics={"dt_fraction": 0.2, "stiffness_scale": 0.3, "revolutions": 3.0}),
+       geometry=HALF, numerics={**DT2, "revolutions": 3.0}),
+    _v("slab5_dt0.2", "drum", "5 d periodic slab, dt 0.2", geometry=PERIODIC, numerics=DT2),
+    _v("slab5_rr0.1_dt0.2", "drum", "5 d periodic slab, rolling 0.1, dt 0.2",
+       geometry=PERIODIC, numerics={**DT2, "rolling_friction": 0.1}),
+    _v("dt0.2_stiff0.3", "stiffness", "stiffness x0.3, dt 0.2", numerics={**DT2, "stiffness_scale": 0.3}),
+    _v("half10_dt0.2", "drum", "10 d drum with plates, dt 0.2", geometry=HALF, numerics=DT2),
+    _v("mesh_coarse_dt0.2", "mesh", "coarse mesh (26/16 facets), dt 0.2",
+       numerics={**DT2, "mesh_size": 0.05, "min_segments": 16}),
+    _v("dt0.10", "dt_fraction", "dt 0.1 t_c (standard)", numerics={"dt_fraction": 0.1}),
 ]
+#: the run each variant differs from by one knob (the reference when not listed)
+AGAINST = {"short5_dt0.2": "dt0.20", "slab5_dt0.2": "dt0.20", "slab5_rr0.1_dt0.2": "dt0.20",
+           "dt0.2_stiff0.3": "dt0.20", "half10_dt0.2": "dt0.20", "mesh_coarse_dt0.2": "dt0.20",
+           "short5_dt0.2_stiff0.1": "short5_dt0.2"}
 
 
 def _a(name: str, knob: str, label: str, dump_every: int = 1, **analysis: Any) -> Variant:
@@ -358,6 +364,16 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
             wall_overlap=max((overlaps.get(k) or 0.0) for k in
                              ("drum_max_fraction", "pipe_max_fraction", "plates_max_fraction")),
         )
+        base_name = AGAINST.get(v.name, "ref")
+        base_folder = run_dir(root, base_name)
+        if base_name != "ref" and base_folder.exists() and run_state(base_folder).state == "done":
+            base = cp.load(Path(analyse_variant(root, VARIANTS[base_name])["folder"]))
+            one = cp.row(data, base, "base")
+            row.update(against=base_name, speed_err_vs_base=one["speed_err"],
+                       packing_err_vs_base=one["packing_err"])
+        else:
+            row.update(against="ref", speed_err_vs_base=row["speed_err"],
+                       packing_err_vs_base=row["packing_err"])
         rows.append(row)
     ref_cpu = next(r["cpu_s"] for r in rows if r["run"] == "ref")
     for r in rows:
@@ -367,7 +383,8 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
 
 COLUMNS = ["run", "knob", "label", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "cpu_ratio",
            "speed_err", "speed_err_over_spread", "packing_err", "packing_err_over_spread",
-           "speed_ref_spread", "packing_ref_spread", "regime", "under_share",
+           "speed_ref_spread", "packing_ref_spread", "against", "speed_err_vs_base",
+           "packing_err_vs_base", "regime", "under_share",
            "zone1_peak", "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent",
            "wall_follow", "plate_follow", "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap"]
 

@@ -135,6 +135,9 @@ def _opt_positive(value: Any, name: str, unit: str = "m") -> None:
 
 #: Default of :attr:`AnalysisOptions.packing_every` (see docs/analysis.md for its measured cost).
 PACKING_EVERY = 1
+#: How the ring's prism bins get their solid volume (:func:`drumlig.fields.voxel.sphere_volume_in_bins`);
+#: recorded in the resolved options, so that it is part of the cache key.
+PACKING_METHOD = "chords"
 
 
 @dataclass(frozen=True)
@@ -148,7 +151,8 @@ class AnalysisOptions:
         run's mean particle radius (0.8 mm for 4 mm beads).
     packing_every : int
         Voxel packing on every k-th ring frame of a revolution only (velocities use every
-        frame); the voxels are most of an analysis' cost (see ``bench/bench_analysis.py``).
+        frame). At the default voxel size the packing is 5 to 9 % of an analysis' cost
+        (``bench/bench_analysis.py``), so k > 1 only pays at small voxels.
     revolutions : int or None
         Most complete revolutions to average, the first ones after the skip (None: all).
     skip : float or None
@@ -242,6 +246,7 @@ class AnalysisOptions:
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),
+            "packing_method": PACKING_METHOD,
             "revolutions": self.revolutions,
             "skip": float(skip),
             "ring_width": float(width),

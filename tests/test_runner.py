@@ -28,7 +28,6 @@ from drumlig.runner import (
     PhaseTracker,
     Progress,
     RunInfo,
-    RunInterrupted,
     RunMonitor,
     ThermoParser,
     complete_restarts,

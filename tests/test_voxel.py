@@ -1,28 +1,31 @@
-"""Voxel solid volume: exact geometric cases, lattices, fast path == general path.
+"""Voxel solid volume: exact geometric cases, lattices, the paths agree, the column path's union.
 
-Measured error tables (numbers quoted in drumlig/fields/voxel.py):
+Measured error tables (numbers quoted in drumlig/fields/voxel.py; ``bench/bench_voxel.py
+--accuracy`` prints them). Each entry 3D voxels / columns (the column path: exact z-chords on the
+(x, y) lattice, the default for prism bins).
 
-One sphere placed at random (200 placements), relative error of its voxel volume:
-    h/r   0.40     0.20     0.10     0.05
-    rms   3.8e-2   1.1e-2   2.6e-3   6.1e-4
-    max   1.5e-1   4.5e-2   6.6e-3   1.8e-3
-    mean  +1.0e-3  -6.9e-4  +7.5e-5  -2.9e-5   (unbiased: mean << rms)
+One sphere placed at random (400 placements), relative error of its volume:
+    h/r   0.40             0.20             0.10             0.05
+    rms   4.6e-2 / 2.9e-2  1.1e-2 / 6.8e-3  2.7e-3 / 1.8e-3  5.9e-4 / 4.0e-4
+    max   2.4e-1 / 7.2e-2  4.5e-2 / 2.8e-2  8.3e-3 / 5.2e-3  1.8e-3 / 1.0e-3
+    mean  -3.2e-3 / -2.4e-3  +3.4e-4 / -1.6e-4  -2.4e-4 / -1.2e-4   (unbiased: mean << rms)
 
-Touching lattices in a box, prism path (box as a z prism), 8 random shifts of the lattice
+Touching lattices in a box, prism bins (box as a z prism), 8 random shifts of the lattice
 relative to the voxels, relative error of the packing (test_lattice_packing_converges):
-    h/r        0.40     0.20     0.10     0.05
-    SC  rms    6.3e-2   1.0e-2   3.4e-3   8.3e-4     (pi/6)
-    FCC rms    1.2e-2   5.0e-3   2.0e-3   2.2e-4     (pi/(3 sqrt 2))
-Same with the general path: SC identical (box faces on voxel faces). FCC (faces between voxel
-faces): 2.7e-2, 5.6e-3, 4.3e-3 with straddling voxels shared on 4x4x4 sub-points, and
-3.2e-2, 3.0e-2, 2.3e-2 with voxel centres only (edge_subsamples=1): the staircase outline of the
-box is off by a fixed volume that no averaging removes.
-Lattice aligned with the voxels (no shift), SC: -1.4e-1, +5.4e-2, +8.4e-3, +1.2e-3.
+    h/r        0.40             0.20             0.10             0.05
+    SC  rms    6.3e-2 / 2.9e-2  1.0e-2 / 9.3e-3  3.4e-3 / 1.2e-3  8.3e-4 / 5.4e-4   (pi/6)
+    FCC rms    1.2e-2 / 8.3e-3  5.0e-3 / 5.2e-3  2.0e-3 / 1.9e-3  2.1e-4 / 2.1e-4   (pi/(3 sqrt 2))
+General path (3D voxels, box bins): SC identical to the prism voxels (box faces on voxel faces).
+FCC (faces between voxel faces): 2.7e-2, 5.6e-3, 4.3e-3 with straddling voxels shared on 4x4x4
+sub-points, and 3.2e-2, 3.0e-2, 2.3e-2 with voxel centres only (edge_subsamples=1): the staircase
+outline of the box is off by a fixed volume that no averaging removes.
+Lattice aligned with the voxels (no shift), SC, 3D voxels: -1.4e-1, +5.4e-2, +8.4e-3, +1.2e-3.
 
 Ring bins on a dense bed (test_ring_packing_matches_exact_reference_on_a_dense_bed, 40 mm long),
-rms / max absolute packing error at the default h = 0.2 r: 1.7e-3 / 3.9e-3 with the columns
-straddling bin edges shared on 8x8 sub-points, 5.6e-3 / 9.5e-3 without (edge_subsamples=1).
-h = 0.4 r: 8.6e-3 / 1.9e-2; h = 0.1 r: 3.1e-4 / 6.2e-4. Reference self-consistency 5e-5.
+rms / max absolute packing error at the default h = 0.2 r: columns 1.2e-3 / 3.2e-3 (3D voxels
+1.7e-3 / 3.9e-3) with the columns straddling bin edges shared on 8x8 sub-points, 5.7e-3 / 9.0e-3
+without (edge_subsamples=1). h = 0.4 r: 6.6e-3 / 1.7e-2 (8.5e-3 / 1.9e-2); h = 0.1 r:
+2.4e-4 / 5.9e-4 (3.1e-4 / 6.2e-4). Reference self-consistency 5e-5.
 """
 
 from __future__ import annotations
@@ -189,12 +192,14 @@ def _lattice(kind, n, shift, r=1.0):
     "kind, n, exact, bound",
     [("sc", 3, math.pi / 6, 0.015), ("fcc", 2, math.pi / (3 * math.sqrt(2)), 0.008)],
 )
-def test_lattice_packing_converges(kind, n, exact, bound):
+@pytest.mark.parametrize("method", ["chords", "voxels"])
+def test_lattice_packing_converges(kind, n, exact, bound, method):
     """Packing of a box filled with a touching lattice -> pi/6 (SC), pi/(3 sqrt 2) (FCC).
 
-    Measured rms relative error over 8 random shifts (prism path), h/r = 0.4, 0.2, 0.1:
-    SC 6.3e-2, 1.0e-2, 3.4e-3; FCC 1.2e-2, 5.0e-3, 2.0e-3. Bounds at the default (0.2 r):
-    SC 1.5e-2, FCC 8e-3.
+    Measured rms relative error over 8 random shifts, h/r = 0.4, 0.2, 0.1: column path (the
+    default here) SC 2.9e-2, 9.3e-3, 1.2e-3; FCC 8.3e-3, 5.2e-3, 1.9e-3; prism voxels
+    (``prism_method="voxels"``) SC 6.3e-2, 1.0e-2, 3.4e-3; FCC 1.2e-2, 5.0e-3, 2.0e-3. Bounds at
+    the default (0.2 r): SC 1.5e-2, FCC 8e-3, for both methods.
     """
     rng = np.random.default_rng(7)
     shifts = rng.random((8, 3))
@@ -204,7 +209,9 @@ def test_lattice_packing_converges(kind, n, exact, bound):
         for s in shifts:
             p, size = _lattice(kind, n, s)
             box = BoxBins([0, 0, 0], [size] * 3)
-            v = sphere_volume_in_bins(p, np.ones(len(p)), box, 1, f, prism_z_range=(0, size))[0]
+            v = sphere_volume_in_bins(
+                p, np.ones(len(p)), box, 1, f, prism_z_range=(0, size), prism_method=method
+            )[0]
             errs.append(v / size**3 / exact - 1)
         rms[f] = float(np.sqrt(np.mean(np.square(errs))))
     assert rms[0.4] > rms[0.2] > rms[0.1]
@@ -370,6 +377,18 @@ def test_column_cache_gives_the_same_counts_and_is_reused():
     a = voxel_counts_in_bins(c, rad, other.bin_of_point, 20, h, column_cache=cache, **kw)
     np.testing.assert_allclose(a, voxel_counts_in_bins(c, rad, other.bin_of_point, 20, h, **kw), rtol=1e-12)
     assert cache.builds == builds + 1
+
+
+def test_column_cache_declines_windows_too_large_to_tabulate(monkeypatch):
+    rng = np.random.default_rng(22)
+    c, rad = _random_bed(30, rng)
+    box = BoxBins([0.0, 0.0, 0.0], [0.05, 0.05, 0.05], (3, 3, 1))
+    plain = voxel_counts_in_bins(c, rad, box, box.n_bins, 0.0008, prism_z_range=(0.0, 0.05))
+    monkeypatch.setattr(vx, "_TABLE_LIMIT", 100)
+    cache = vx.ColumnCache()
+    got = voxel_counts_in_bins(c, rad, box, box.n_bins, 0.0008, prism_z_range=(0.0, 0.05), column_cache=cache)
+    np.testing.assert_allclose(got, plain, rtol=1e-12)
+    assert cache.builds == 0
 
 
 def test_ring_field_keeps_its_pixel_table_between_frames():

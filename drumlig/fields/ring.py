@@ -192,6 +192,7 @@ class RingField:
             "packing": self.with_packing,
             "voxel_origin": self.voxel_origin,
             "edge_subsamples": DEFAULT_EDGE_SUBSAMPLES if self.with_packing else None,
+            "packing_method": "chords" if self.with_packing else None,
         }
 
     def angular_bin(self, x, y) -> np.ndarray:

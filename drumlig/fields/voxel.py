@@ -1,13 +1,37 @@
-"""Solid volume of a set of spheres inside bins, counted on voxels.
+"""Solid volume of a set of spheres inside bins, on a voxel lattice.
 
 The paper (section 2.2) measures the packing fraction of a bin by dividing space into a fine grid
 of voxels and counting the voxels that fall inside any sphere; this module does that without
-voxelising the whole drum.
+voxelising the whole drum. For bins that are prisms along the drum axis (the ring's sectors, the
+cross-section cells) it takes the limit of voxels infinitely thin along z, the *column path*:
+cheaper ((2r/h)^2 work per sphere instead of (2r/h)^3) and more accurate (below).
 
-Method
-------
-* One global voxel lattice, anchored at a fixed ``origin``: voxel ``(i, j, k)`` is the cube of side
-  ``h`` whose centre is ``origin + (i + 0.5, j + 0.5, k + 0.5) * h``. Voxels of different spheres
+Method: the column path (prism bins, ``prism_z_range``; the default there)
+-------------------------------------------------------------------------
+* One global (x, y) pixel lattice, the voxel lattice seen along z, anchored at a fixed ``origin``:
+  pixel ``(i, j)`` is the column of cross-section ``h x h`` whose axis passes through
+  ``origin + ((i + 0.5) h, (j + 0.5) h)``.
+* Only the pixels of each sphere's disk are visited, batched in NumPy over spheres of similar
+  pixel extent. A column's solid length is the exact z-chord ``2 sqrt(r^2 - d^2)`` of the sphere
+  through its axis (``d``: distance of the axis from the centre), clipped to ``[zlo, zhi]``: the
+  spheres are cut exactly at the ends of the range, and only the (x, y) rule is left.
+* Overlapping spheres count once, exactly. Two spheres' chords through a column can overlap only
+  where the column crosses their lens, so for every overlapping pair (found by a sweep along z,
+  or a k-d tree when the set is compact) the pixels of the lens' shadow are visited and the
+  overlap of the two chords is taken off the column; in a column where several pairs overlap the
+  chords involved are merged exactly (sorted, union length). Each column then holds the exact
+  length of the union of the chords through its axis.
+* Each column is given to the bins by ``bin_of_point`` (asked at ``z = (zlo + zhi) / 2``): whole
+  to the bin of its four corners when they agree, shared among bins by ``8 x 8`` sub-points when
+  it straddles a bin edge. The lattice and prism bins are fixed in space, so this pixel -> bin
+  table is worked out once and kept in a :class:`ColumnCache` (``column_cache``; a ring field
+  keeps one): later frames ask ``bin_of_point`` nothing. The solid volume of a bin is the sum of
+  its columns' lengths times their shares times ``h**2``.
+
+Method: the voxel paths (any bins; prism bins with ``prism_method="voxels"``)
+-----------------------------------------------------------------------------
+* One global voxel lattice, anchored at ``origin``: voxel ``(i, j, k)`` is the cube of side ``h``
+  whose centre is ``origin + (i + 0.5, j + 0.5, k + 0.5) * h``. Voxels of different spheres
   coincide, so overlapping spheres can be de-duplicated exactly.
 * A voxel is solid when its centre lies inside (or on) a sphere. Only the cube of voxels around
   each sphere is visited, batched in NumPy over spheres of the same voxel extent.
@@ -19,46 +43,55 @@ Method
   crossing a bin edge is thus cut at that edge, whatever the edge's shape (plane, cylinder, pipe
   surface), to a small fraction of a voxel. Without the sharing, the bin's outline is a staircase
   on the voxel lattice, fixed in space: its volume error does not average out over spheres or
-  frames and dominates the error of thin bins (measured: 5x to 10x the errors below).
-* Prism bins (``prism_z_range``: bins that are prisms along z over ``[zlo, zhi)``, as the ring's
-  sectors and the cross-section cells are) take a faster path: the solid voxels are summed per
-  (x, y) column, the two end layers weighted by the fraction of their thickness inside
-  ``[zlo, zhi)``, and ``bin_of_point`` is called per column (corners, then ``8 x 8`` sub-points of
-  the columns straddling an edge) instead of per voxel.
+  frames and dominates the error of thin bins (measured: 5x to 10x the errors below). The column
+  path shares its edge columns the same way, for the same reason.
+* With ``prism_method="voxels"`` prism bins sum the solid voxels per (x, y) column, the two end
+  layers weighted by the fraction of their thickness inside ``[zlo, zhi)``, and call
+  ``bin_of_point`` per column (the method of the ring before the column path).
 
 The packing fraction of a bin is this solid volume divided by the bin's *geometric* volume (for
 the ring's annular sectors :func:`annular_sector_volume`), not by the volume of its voxels.
 
 Accuracy and the default voxel size
 -----------------------------------
-Counting voxel centres is unbiased for spheres placed at random with respect to the lattice; the
-voxel size sets the scatter. Measured (``tests/test_voxel.py``, ``bench/bench_voxel.py``):
+Both rules are unbiased for spheres placed at random with respect to the lattice; the voxel size
+sets the scatter. Measured, each entry *3D voxels / columns* (``bench/bench_voxel.py``, its
+``--accuracy`` tables, ``tests/test_voxel.py``):
 
-=======  ==============  ==================  ==================  ==============  ==============
-h / r    one sphere,     ring bin packing,   ring bin packing,   SC lattice,     FCC lattice,
-         rms rel. error  rms abs. error,     rms abs. error,     rms rel. error  rms rel. error
-         (random place)  bed in lower half   pipe buried         (8 shifts)      (8 shifts)
-=======  ==============  ==================  ==================  ==============  ==============
-0.40     3.8e-2          3.5e-3              4.6e-3              6.3e-2          1.2e-2
-0.20     1.1e-2          5.3e-4              9.0e-4              1.0e-2          5.0e-3
-0.10     2.6e-3          2.8e-4              2.3e-4              3.4e-3          2.0e-3
-0.05     6.1e-4          -                   -                   8.3e-4          2.2e-4
-=======  ==============  ==================  ==================  ==============  ==============
+=====  ===============  =================  =================  =================  ===============  ===============
+h / r  one sphere,      ring bin packing,  ring bin packing,  ring bin packing,  SC lattice,      FCC lattice,
+       rms rel. error   rms abs. error,    rms abs. error,    rms abs. error,    rms rel. error   rms rel. error
+       (400 random      bed in lower half  pipe buried        paper run, 8       (8 shifts)       (8 shifts)
+       places)                                                frames
+=====  ===============  =================  =================  =================  ===============  ===============
+0.40   4.6e-2 / 2.9e-2  3.5e-3 / 3.0e-3    4.6e-3 / 4.6e-3    3.3e-3 / 2.4e-3    6.3e-2 / 2.9e-2  1.2e-2 / 8.3e-3
+0.20   1.1e-2 / 6.8e-3  5.3e-4 / 3.8e-4    9.0e-4 / 8.0e-4    7.2e-4 / 5.2e-4    1.0e-2 / 9.3e-3  5.0e-3 / 5.2e-3
+0.10   2.7e-3 / 1.8e-3  2.8e-4 / 1.6e-4    2.3e-4 / 2.4e-4    2.1e-4 / 1.4e-4    3.4e-3 / 1.2e-3  2.0e-3 / 1.9e-3
+0.05   5.9e-4 / 4.0e-4  -                  -                  -                  8.3e-4 / 5.4e-4  2.1e-4 / 2.1e-4
+=====  ===============  =================  =================  =================  ===============  ===============
 
-(Ring: the bench scene, 20 bins of a one-diameter ring around a 0.02 m pipe, 4 mm +-10 % beads,
-against the exact union of the spheres' z-chords integrated on a fine polar grid. Lattices: a box
-of touching spheres, the lattice shifted at random relative to the voxels; every sphere then has
-the same offset (SC) or one of four (FCC), so these are near worst cases.)
+(Ring: 20 bins of a one-diameter ring around a 0.02 m pipe over 0.16 m, 4 mm +-10 % beads: the
+bench's synthetic beds, and 8 ring frames of the paper-scale run ``C2_rpm20_b0.50``, 23k beads,
+whose DEM overlaps reach 1.7 % of a diameter; against the exact union of the spheres' z-chords
+integrated on a fine polar grid. Lattices: a box of touching spheres, the lattice shifted at
+random relative to the voxels; every sphere then has the same offset (SC) or one of four (FCC), so
+these are near worst cases. The one-sphere column for the 3D voxels holds for both voxel paths.)
 
 The default is ``DEFAULT_VOXEL_FRACTION = 0.2`` times the mean radius (0.8 mm for the paper's 4 mm
-beads). Over the paper's drum length (0.16 m) a ring bin's packing then carries an rms voxel error
-of 5e-4 to 9e-4 (max 2e-3; 1.7e-3 rms over a 40 mm slice, where fewer spheres share a bin), about
-0.2 % of a packing of 0.4 to 0.6: small beside the revolution-to-revolution spread one expects of a
-bin holding some 30 spheres (compare with ``packing_std`` of a real run). The ring's voxel work
-then costs 4 to 8 ms per frame of 20k to 27k particles (under 10 ms for the whole ring), about 30 %
-of parsing the frame as text plus the ring; at 0.1 r it costs 30 to 75 ms, three to four times the
-parsing, for a 2x to 4x smaller error (``bench/bench_voxel.py``, best of 25 on a shared 2-core
-machine).
+beads). Over the paper's drum length (0.16 m) a ring bin's packing then carries an rms error of
+4e-4 to 8e-4 (max 2.3e-3; 1.2e-3 rms over a 40 mm slice, where fewer spheres share a bin), about
+0.1 to 0.2 % of a packing of 0.4 to 0.6: small beside the revolution-to-revolution spread of a bin
+holding some 30 spheres (0.0123 in relative L2 over the 20 bins on the paper run). On that run the
+averaged packing profile of the column path differs from the 3D voxels' by 1.6e-4 (relative L2,
+max 1.2e-4 absolute).
+
+Cost (``bench/bench_voxel.py``, ``bench/bench_analysis.py --run``; best of 5 to 12 on a 2-core
+machine loaded by two other engines, the two methods interleaved, so compare the ratios): the
+ring's column work costs about 1 to 2 ms per frame of 20k to 27k particles at 0.2 r (3D voxels: 8
+to 17 ms), 0.9 to 2.6 ms per ring frame of the paper run (3D voxels: 10 to 16 ms, 10x to 12x in
+CPU time), 5 to 8 % of the whole ``drumlig analyse`` call (3D voxels: 35 to 40 %); at 0.1 r 3 to
+6 ms per frame (3D voxels: 60 to 170 ms), 17 % of the call. The pixel -> bin table is built once
+per analysis (about 10 ms).
 """
 
 from __future__ import annotations
@@ -86,7 +119,8 @@ __all__ = [
 #: Default voxel edge as a fraction of the mean sphere radius (see the module docstring).
 DEFAULT_VOXEL_FRACTION = 0.2
 
-# Elements of one batched cube array (float64 distances and int32 keys: ~50 MB at this size).
+# Elements of one batched cube array (float64 distances and int32 keys: ~50 MB at this size; on
+# the column path one batch of disks: float64 chords and int64 keys, ~70 MB).
 _CHUNK_ELEMENTS = 1 << 22
 # Voxels in one slab's bitmap (bytes); the bounding box is cut into slabs along x to stay below.
 _BITMAP_LIMIT = 1 << 26
@@ -223,12 +257,14 @@ class ColumnCache:
         if tab is not None:  # grow the window (with a margin: the spheres move a little each frame)
             lo, hi = np.minimum(lo, tab.lo), np.maximum(hi, tab.lo + tab.shape - 1)
         margin = np.maximum(2, (hi - lo + 1) // 10)
+        if np.prod(hi - lo + 1 + 2 * margin) > _TABLE_LIMIT:
+            margin[:] = 0
         lo, hi = lo - margin, hi + margin
         shape = hi - lo + 1
         if int(shape[0]) * int(shape[1]) > _TABLE_LIMIT:
             return None
         ix, iy = np.divmod(np.arange(int(shape[0]) * int(shape[1]), dtype=np.int64), int(shape[1]))
-        pix, bins, w = _pixel_shares(bin_of_point, n_bins, ix + lo[0], iy + lo[1], o, h, z_mid, s_sub)
+        pix, bins, w = _pixel_shares(bin_of_point, n_bins, ix + lo[0], iy + lo[1], o, h, z_mid, s_sub, merge=True)
         tab = _PixelTable(lo, shape, pix, bins, w)
         self._tables.pop(key, None)
         while len(self._tables) >= self.max_tables:
@@ -251,13 +287,14 @@ class _PixelTable:
         return np.bincount(self.bins, weights=col[self.pix] * self.w, minlength=n_bins)
 
 
-def _pixel_shares(bin_of_point, n_bins, ix, iy, o, h, z_mid, s_sub):
+def _pixel_shares(bin_of_point, n_bins, ix, iy, o, h, z_mid, s_sub, merge=False):
     """Which bins pixels ``(ix, iy)`` belong to: ``(index into ix, bin, weight)`` per share.
 
     A pixel whose four corners fall in one bin belongs to it whole. A pixel straddling an edge is
     shared among bins in proportion to the part of it in each, estimated on ``s_sub x s_sub``
     sub-points (with ``s_sub = 1``: the whole pixel to the bin of its centre). The binner is asked
-    at ``z = z_mid``.
+    at ``z = z_mid``. One share per sub-point, or with ``merge`` one per (pixel, bin) (a sort:
+    worth it for a table used on many frames).
     """
     if ix.size == 0:
         e = np.zeros(0, dtype=np.int64)
@@ -300,10 +337,12 @@ def _pixel_shares(bin_of_point, n_bins, ix, iy, o, h, z_mid, s_sub):
         b = _call_binner(bin_of_point, sub.reshape(-1, 3), n_bins)
         owner = np.repeat(mm, ns)
         ok = b >= 0
-        # one entry per (pixel, bin): the number of its sub-points in the bin
-        pair, n = np.unique(owner[ok] * n_bins + b[ok], return_counts=True)
-        p_idx, p_bin = np.divmod(pair, n_bins)
-        parts.append((p_idx, p_bin, n / ns))
+        if merge:  # one entry per (pixel, bin): the number of its sub-points in the bin
+            pair, n = np.unique(owner[ok] * n_bins + b[ok], return_counts=True)
+            p_idx, p_bin = np.divmod(pair, n_bins)
+            parts.append((p_idx, p_bin, n / ns))
+        else:
+            parts.append((owner[ok], b[ok], np.full(int(ok.sum()), 1.0 / ns)))
     return tuple(np.concatenate(a) for a in zip(*parts))
 
 
@@ -382,7 +421,8 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
     ends = (z - rr < zl) | (z + rr > zh)  # chords to clip at the ends of the z range
 
     # 1. Chords of every sphere through the pixels of its disk (padded to the group's extent:
-    #    the padding and the pixels outside the disk get length 0), summed per pixel. A padded
+    #    the padding and the pixels outside the disk get length 0), summed per pixel (as half
+    #    chords: one pass less over the batch, the sum is doubled). A padded
     #    pixel may fall outside the window (its key then points past a row or past the window,
     #    with length 0): the dense array has room for that.
     m_max = int(m_all.max())
@@ -405,27 +445,27 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
             dy[ar >= ext[g, 1][:, None]] = np.inf
             s = (rr2[g][:, None] - dx)[:, :, None] - dy[:, None, :]
             np.maximum(s, 0.0, out=s)
-            np.sqrt(s, out=s)
-            length = s + s
+            np.sqrt(s, out=s)  # half chords (summed as such, doubled at the end)
             e = np.flatnonzero(ends[g])
             if e.size:
                 zc = z[g[e]][:, None, None]
                 a = np.minimum(np.maximum(zc - s[e], zl), zh)
-                length[e] = np.maximum(np.minimum(zc + s[e], zh), a) - a
+                s[e] = 0.5 * (np.maximum(np.minimum(zc + s[e], zh), a) - a)
             k = (base[g][:, None, None] + template).ravel()
             if dense:
-                col += np.bincount(k, weights=length.ravel(), minlength=n_alloc)
+                col += np.bincount(k, weights=s.ravel(), minlength=n_alloc)
             else:
-                nz = length.ravel() > 0
+                nz = s.ravel() > 0
                 keys.append(k[nz])
-                lens.append(length.ravel()[nz])
+                lens.append(s.ravel()[nz])
 
     # 2. Overlapping spheres: remove the double-counted part of every column they share.
-    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny)
+    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, lo, hi, zl, zh, w_lo, ny)
 
     # 3. Columns to bins.
     if dense:
         col = col[:npix]
+        col *= 2.0
         if ckeys.size:
             col -= np.bincount(ckeys, weights=corr, minlength=npix)
         if tab is not None:
@@ -434,7 +474,7 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
         col = col[upix]
     else:
         upix, inv = np.unique(np.concatenate(keys), return_inverse=True)
-        col = np.bincount(inv, weights=np.concatenate(lens), minlength=upix.size)
+        col = 2.0 * np.bincount(inv, weights=np.concatenate(lens), minlength=upix.size)
         if ckeys.size:
             col -= np.bincount(np.searchsorted(upix, ckeys), weights=corr, minlength=upix.size)
     ix, iy = np.divmod(upix, ny)
@@ -443,7 +483,7 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
 
 
 def _touching_pairs(c, r) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``i < j`` of overlapping spheres (``|c_i - c_j| < r_i + r_j``)."""
+    """Index pairs ``(i, j)`` of overlapping spheres (``|c_i - c_j| < r_i + r_j``), each pair once."""
     reach = 2.0 * float(r.max())
     order = np.argsort(c[:, 2], kind="stable")
     zs = c[order, 2]
@@ -463,8 +503,9 @@ def _touching_pairs(c, r) -> tuple[np.ndarray, np.ndarray]:
     return order[a[hit]], order[b[hit]]
 
 
-def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
-    """Per-column double counts of overlapping spheres: ``(column keys, length)``, voxel units.
+def _overlap_corrections(c, r, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny):
+    """Per-column double counts of overlapping spheres: ``(column keys, length)``, voxel units
+    (``d_lo``, ``d_hi``: the spheres' disk pixel ranges).
 
     Two spheres' chords through a column overlap only where the column crosses the lens the two
     spheres share, so only the pixels of each overlapping pair's lens are visited. A column whose
@@ -480,9 +521,7 @@ def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
     # Bounding box of the lens' (x, y) shadow: inside both disks and, when the plane of the
     # circle where the spheres meet lies between the centres, inside that circle's disk.
     ri, rj = np.sqrt(rr2[i]), np.sqrt(rr2[j])
-    lo_i, hi_i = _disk_pixels(x[i], y[i], ri)
-    lo_j, hi_j = _disk_pixels(x[j], y[j], rj)
-    lo, hi = np.maximum(lo_i, lo_j), np.minimum(hi_i, hi_j)
+    lo, hi = np.maximum(d_lo[i], d_lo[j]), np.minimum(d_hi[i], d_hi[j])
     ex, ey, ez = x[j] - x[i], y[j] - y[i], z[j] - z[i]
     dv = np.sqrt(ex * ex + ey * ey + ez * ez)  # voxel units
     safe = np.where(dv > 0, dv, 1.0)
@@ -528,10 +567,12 @@ def _overlap_corrections(c, r, x, y, z, rr2, zl, zh, w_lo, ny):
     ck, cs = np.divmod(comb, n_s)
     cx, cy = np.divmod(ck, ny)
     clo, chi = _chords(cx + w_lo[0], cy + w_lo[1], x[cs], y[cs], z[cs], rr2[cs], zl, zh)
-    ucol, grp = np.unique(ck, return_inverse=True)
+    first = np.concatenate([[True], ck[1:] != ck[:-1]])  # comb is sorted, so is ck
+    ucol, grp = ck[first], np.cumsum(first) - 1
     o2 = np.lexsort((clo, grp))
-    off = grp[o2] * (zh - zl + 1.0)  # keeps the columns apart on one axis
-    a2, b2 = clo[o2] - zl + off, chi[o2] - zl + off
+    base = float(clo.min())
+    off = grp[o2] * (float(chi.max()) - base + 1.0)  # keeps the columns apart on one axis
+    a2, b2 = clo[o2] - base + off, chi[o2] - base + off
     prev = np.concatenate([[-np.inf], np.maximum.accumulate(b2)[:-1]])
     union = np.bincount(grp[o2], weights=np.maximum(b2 - np.maximum(a2, prev), 0.0), minlength=ucol.size)
     summed = np.bincount(grp[o2], weights=b2 - a2, minlength=ucol.size)
@@ -680,7 +721,7 @@ def sphere_volume_in_bins(
     prism_method: str = "chords",
     column_cache: ColumnCache | None = None,
 ) -> np.ndarray:
-    """Solid volume (m^3) of the union of spheres inside each bin, counted on voxels.
+    """Solid volume (m^3) of the union of spheres inside each bin, on a voxel lattice.
 
     Parameters
     ----------
@@ -690,25 +731,36 @@ def sphere_volume_in_bins(
         Sphere radii (m).
     bin_of_point : callable
         Maps an ``(M, 3)`` array of points to an ``(M,)`` integer array of bin indices in
-        ``[0, n_bins)``, or -1 for points in no bin. Called on voxel centres.
+        ``[0, n_bins)``, or -1 for points in no bin. Called on voxel or column corners, centres
+        and edge sub-points.
     n_bins : int
         Number of bins.
     voxel_size : float
-        Voxel edge ``h`` (m). The accuracy knob: report it beside the result. The default of the
-        fields is :func:`default_voxel_size`, 0.2 times the mean radius: rms error 1.1 % on one
-        sphere placed at random, below 1e-3 on the packing of a ring bin (module docstring).
+        Voxel edge ``h`` (m), the pixel edge on the column path. The accuracy knob: report it
+        beside the result. The default of the fields is :func:`default_voxel_size`, 0.2 times the
+        mean radius: rms error 0.7 % (columns) or 1.1 % (3D voxels) on one sphere placed at
+        random, below 1e-3 on the packing of a ring bin (module docstring).
     origin : 3 floats
         Anchor of the global voxel lattice (voxel corners at ``origin + integer * h``).
     prism_z_range : (zlo, zhi), optional
         Declare that the bins are prisms along z: ``bin_of_point`` does not depend on z inside
         ``[zlo, zhi)`` and every point outside it is in no bin. ``bin_of_point`` is then called
-        per (x, y) voxel column (at ``z = (zlo + zhi) / 2``) instead of per voxel, and the end
-        layers count by the fraction of their thickness inside ``[zlo, zhi)`` (module
-        docstring). Same answer to within the sharing's resolution, much less work.
+        per (x, y) column (at ``z = (zlo + zhi) / 2``) instead of per voxel, and the spheres are
+        cut at ``zlo`` and ``zhi`` (module docstring). Much less work.
     edge_subsamples : int, optional
-        Sub-points per axis sharing a voxel (general path, default 4) or a column (prism path,
+        Sub-points per axis sharing a voxel (general path, default 4) or a column (prism paths,
         default 8) that straddles a bin edge. 1: no sharing, the voxel or column goes to the bin
         of its centre (the plain voxel count of the paper).
+    prism_method : {"chords", "voxels"}
+        With ``prism_z_range``: ``"chords"`` (default), the column path: the exact z-chord of
+        every sphere through the axis of every column, overlaps merged per column; ``"voxels"``,
+        3D voxels summed per column, the end layers counted by the fraction of their thickness
+        inside the range (the method before the column path; same answer as the general path on
+        bins whose faces lie on voxel faces). Ignored without ``prism_z_range``.
+    column_cache : ColumnCache, optional
+        Keeps the column path's pixel -> bin table between calls with the same ``bin_of_point``
+        (one cache per set of bins): later calls ask ``bin_of_point`` nothing. Without it the
+        table is worked out for the columns touched, on every call.
 
     Returns
     -------

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The reduced campaign of issue 6 at the draft fidelity: one configuration at 20 rpm across fill
+# heights beta = -1 .. 2 (step 0.5), rendered, run two at a time, analysed.
+#
+# Usage: bench/draft_campaign.sh [OUT] [CFG] [BETAS]
+#        (defaults /work/campaign-draft/runs, C2, -1:2:0.5)
+# Resumable: sweep skips folders already rendered with the same scene id, `drumlig run` on a
+# folder of runs skips done runs and resumes interrupted ones, `drumlig analyse` caches.
+set -euo pipefail
+
+OUT="${1:-/work/campaign-draft/runs}"
+CFG="${2:-C2}"
+BETAS="${3:--1:2:0.5}"
+mkdir -p "$OUT"
+
+echo "== sweep ($(date -Is))"
+drumlig sweep --fidelity draft --rpm 20 --beta "$BETAS" --cfg "$CFG" --out "$OUT"
+echo "== run ($(date -Is))"
+drumlig run "$OUT" --jobs 2 --np 1 --quiet
+echo "== analyse ($(date -Is))"
+drumlig analyse "$OUT" --quiet
+echo "== status ($(date -Is))"
+drumlig status "$OUT"
