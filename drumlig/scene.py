@@ -33,7 +33,10 @@ CONFIGS: dict[str, float] = {"C0": 10 / 3, "C1": 5.0, "C2": 10.0, "C3": 15.0}
 ENDS = ("plates", "periodic")
 
 #: Largest time-step fraction of the smallest contact time render accepts without --force.
-#: LIGGGHTS-NOTES: t_c/3 was stable on a slab, t_c/2 blew up; 0.2 leaves a margin of 1.7.
+#: LIGGGHTS-NOTES: t_c/3 was stable on a slab, t_c/2 blew up. drumlig's decks (docs/fidelity.md,
+#: bench/stability_matrix.py over C0/C3, Fr 0.0224/0.357, beta -1/2): no bead lost up to 0.5,
+#: every fill loses beads at 0.6, overlaps and kinetic-energy peaks grow from 0.5. 0.2 keeps a
+#: margin of 2.5 below the last stable fraction and of 1.5 below the slab's.
 DT_FRACTION_LIMIT = 0.2
 
 
@@ -299,7 +302,8 @@ def _validate(s: Scene, force: bool) -> None:
     _check(
         force or n.dt_fraction <= DT_FRACTION_LIMIT,
         f"dt_fraction={n.dt_fraction!r} is above the stable limit {DT_FRACTION_LIMIT} of the "
-        f"smallest contact time; use a smaller one, or --force to try it anyway",
+        f"smallest contact time (measured: beads escape in the fill at 0.6, overlaps grow from 0.5; "
+        f"docs/fidelity.md); use a smaller one, or --force to try it anyway",
     )
     _check(n.stiffness_scale > 0, f"stiffness_scale={n.stiffness_scale!r} must be > 0")
     _check(n.mixing_rule in MIXING_RULES, f"mixing_rule={n.mixing_rule!r} is unknown; allowed: {', '.join(MIXING_RULES)}")
