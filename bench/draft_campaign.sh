@@ -16,7 +16,7 @@ mkdir -p "$OUT"
 echo "== sweep ($(date -Is))"
 drumlig sweep --fidelity draft --rpm 20 --beta "$BETAS" --cfg "$CFG" --out "$OUT"
 echo "== run ($(date -Is))"
-drumlig run "$OUT" --jobs 2 --np 1 --quiet
+drumlig run "$OUT" --jobs "${JOBS:-2}" --np 1 --quiet
 echo "== analyse ($(date -Is))"
 drumlig analyse "$OUT" --quiet
 echo "== status ($(date -Is))"

@@ -57,6 +57,7 @@ class Variant:
     base: str | None = None            # analysis variant: the run whose dumps it reuses
     analysis: dict[str, Any] = field(default_factory=dict)
     dump_every: int = 1                # analysis variant: use every k-th ring dump
+    fidelity: str | None = None        # run variant: a drumlig.fidelity preset, applied first
 
     @property
     def is_run(self) -> bool:
@@ -90,6 +91,7 @@ RUN_VARIANTS = [
     _v("mesh_coarse_dt0.2", "mesh", "coarse mesh (26/16 facets), dt 0.2",
        numerics={**DT2, "mesh_size": 0.05, "min_segments": 16}),
     _v("dt0.10", "dt_fraction", "dt 0.1 t_c (standard)", numerics={"dt_fraction": 0.1}),
+    Variant("draft", "preset", "the draft preset: 5 d slab, rolling 0.1, dt 0.2, 3 rev", fidelity="draft"),
 ]
 #: the run each variant differs from by one knob (the reference when not listed)
 AGAINST = {"short5_dt0.2": "dt0.20", "slab5_dt0.2": "dt0.20", "slab5_rr0.1_dt0.2": "dt0.20",
@@ -128,6 +130,10 @@ def scene_of(variant: Variant):
     data["fill"]["beta"] = BETA
     data["numerics"].update(REFERENCE_NUMERICS)
     data["output"].update(REFERENCE_OUTPUT)
+    if variant.fidelity is not None:
+        from drumlig.fidelity import apply_fidelity
+
+        data = apply_fidelity(Scene.from_dict(data), variant.fidelity).to_dict()
     for section, values in variant.scene.items():
         data[section].update(copy.deepcopy(values))
     return Scene.from_dict(data)

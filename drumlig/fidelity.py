@@ -70,10 +70,12 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
     for f in (
         Fidelity(
             "draft",
-            "regime maps and trends: a 10-diameter drum with end plates, dt 0.2 t_c, 3 revolutions",
+            "regime maps and trends: a periodic slab 5 diameters thick with rolling resistance 0.1, "
+            "dt 0.2 t_c, 3 revolutions",
             "measured: see docs/fidelity.md",
-            drum_diameters=10.0,
-            numerics={"dt_fraction": 0.2, "revolutions": 3.0},
+            drum_diameters=5.0,
+            geometry={"ends": "periodic"},
+            numerics={"dt_fraction": 0.2, "rolling_friction": 0.1, "revolutions": 3.0},
         ),
         Fidelity(
             "standard",

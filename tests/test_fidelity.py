@@ -11,13 +11,14 @@ from drumlig.scene import DT_FRACTION_LIMIT, Scene, small_scene
 from drumlig.workspace import RunRecord
 
 
-def test_draft_shortens_the_paper_drum_to_ten_diameters_and_coarsens_the_step():
+def test_draft_is_a_slab_of_five_diameters_with_a_coarser_step():
     paper = Scene()
     draft = apply_fidelity(paper, "draft")
-    assert draft.geometry.drum_length == pytest.approx(10 * 2 * paper.particles.radius)
-    assert draft.geometry.ends == paper.geometry.ends == "plates"
+    assert draft.geometry.drum_length == pytest.approx(5 * 2 * paper.particles.radius)
+    assert paper.geometry.ends == "plates" and draft.geometry.ends == "periodic"
+    assert draft.numerics.rolling_friction > 0 == paper.numerics.rolling_friction
     assert draft.numerics.dt_fraction > paper.numerics.dt_fraction
-    assert draft.derive().n_particles < paper.derive().n_particles / 1.9
+    assert draft.derive().n_particles < paper.derive().n_particles / 3.9
     assert draft.id != paper.id
 
 
