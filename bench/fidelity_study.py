@@ -396,37 +396,53 @@ COLUMNS = ["run", "knob", "label", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "c
 
 
 def pareto_figure(rows: list[dict[str, Any]], path: Path) -> None:
+    """Error against CPU time: speed and packing errors of every variant, the Pareto front of
+    the larger of the two, the reference's own spread, the 10 % and 10x draft targets."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    fig, (ax, ax_zoom) = plt.subplots(1, 2, figsize=(11.5, 5.0), gridspec_kw={"width_ratios": [3, 2]})
     ref = next(r for r in rows if r["run"] == "ref")
-    for key, marker, colour in (("speed_err", "o", "C0"), ("packing_err", "s", "C1")):
-        pts = sorted((r["cpu_s"], r[key], r["run"]) for r in rows
-                     if r["run"] != "ref" and math.isfinite(r[key]))
-        ax.scatter([p[0] for p in pts], [p[1] for p in pts], marker=marker, color=colour,
-                   label=key.replace("_err", " profile error"), zorder=3)
-        front, best = [], math.inf
-        for cpu, err, _ in pts:  # cheapest first: a point is on the front if it beats all cheaper
-            if err < best:
-                front.append((cpu, err))
-                best = err
-        ax.step([p[0] for p in front], [p[1] for p in front], where="post", color=colour,
-                alpha=0.5)
-        for cpu, err, name in pts:
-            ax.annotate(name, (cpu, err), fontsize=6, xytext=(3, 2), textcoords="offset points")
-        ax.axhline(ref[key.replace("_err", "_ref_spread")], color=colour, ls=":", lw=1,
-                   label=f"reference rev-to-rev spread ({key.split('_')[0]})")
-    ax.axhline(0.10, color="k", ls="--", lw=1, label="draft target 10 %")
-    ax.axvline(ref["cpu_s"] / 10, color="grey", ls="--", lw=1, label="10x cheaper than reference")
-    ax.axvline(ref["cpu_s"], color="grey", ls="-", lw=1, label="reference CPU")
+    others = [r for r in rows if r["run"] != "ref" and math.isfinite(r["speed_err"])]
+    for axis in (ax, ax_zoom):
+        for key, marker, colour in (("speed_err", "o", "C0"), ("packing_err", "s", "C1")):
+            for is_run, fill in ((True, colour), (False, "none")):
+                pts = [r for r in others if (VARIANTS[r["run"]].is_run == is_run)]
+                axis.scatter([r["cpu_s"] for r in pts], [r[key] for r in pts], marker=marker,
+                             facecolors=fill, edgecolors=colour, zorder=3,
+                             label=f"{key.split('_')[0]} error ({'run' if is_run else 'analysis'} variants)")
+            axis.axhline(ref[key.replace("_err", "_ref_spread")], color=colour, ls=":", lw=1,
+                         label=f"reference rev-to-rev spread ({key.split('_')[0]})")
+        axis.axvline(ref["cpu_s"], color="grey", ls="-", lw=1, label="reference CPU")
+    front, best = [], math.inf
+    for r in sorted(others, key=lambda r: r["cpu_s"]):  # cheapest first
+        worst = max(r["speed_err"], r["packing_err"])
+        if worst < best:
+            front.append((r["cpu_s"], worst))
+            best = worst
+    ax.step([p[0] for p in front], [p[1] for p in front], where="post", color="k", alpha=0.4,
+            label="Pareto front (larger of the two errors)")
+    for r in others:
+        if VARIANTS[r["run"]].is_run:
+            ax.annotate(r["run"], (r["cpu_s"], max(r["speed_err"], r["packing_err"])), fontsize=6,
+                        xytext=(3, 3), textcoords="offset points")
+    ax.axhline(0.10, color="k", ls="--", lw=1, label="draft target: 10 % error")
+    ax.axvline(ref["cpu_s"] / 10, color="grey", ls="--", lw=1, label="draft target: 10x less CPU")
     ax.set_xscale("log")
     ax.set_xlabel("CPU time (engine + analysis), core-seconds")
-    ax.set_ylabel("relative L2 error against the reference")
-    ax.set_title("C2, 20 rpm, beta 0.5: error against CPU time")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_ylabel("relative L2 error of the ring profile against the reference")
+    ax.set_title("C2, 20 rpm, beta 0.5: every variant")
+    ax.legend(fontsize=6, loc="upper right")
+    analysis = [r for r in others if not VARIANTS[r["run"]].is_run]
+    for i, r in enumerate(analysis):
+        ax_zoom.annotate(r["run"], (r["cpu_s"], r["speed_err"]), fontsize=6,
+                         xytext=(4, -8 + 4 * (i % 5)), textcoords="offset points")
+    ax_zoom.set_xlim(0.45 * ref["cpu_s"], 1.15 * ref["cpu_s"])
+    ax_zoom.set_ylim(0, 2.2 * max(r["speed_err"] for r in analysis + [ref]) if analysis else 0.05)
+    ax_zoom.set_xlabel("CPU time, core-seconds")
+    ax_zoom.set_title("analysis knobs on the reference's dumps")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -266,12 +266,22 @@ class CostModel:
     rotation_throughput: float
     rotation_step_overhead: float
     provenance: str = ""
+    #: A step costs ``(dt_fraction / 0.1) ** dt_exponent`` times a step at 0.1 t_c: longer steps
+    #: move beads further, so the neighbour lists are rebuilt more often (docs/fidelity.md).
+    dt_exponent: float = 0.0
+    reference_dt_fraction: float = 0.1
 
-    def seconds(self, phase: str, steps: float, particle_steps: float) -> float:
-        if phase == "fill":
-            return steps * self.fill_step_overhead + particle_steps / self.fill_throughput
-        return steps * self.rotation_step_overhead + particle_steps / self.rotation_throughput
+    def seconds(self, phase: str, steps: float, particle_steps: float, dt_fraction: float | None = None) -> float:
+        base = (steps * self.fill_step_overhead + particle_steps / self.fill_throughput if phase == "fill"
+                else steps * self.rotation_step_overhead + particle_steps / self.rotation_throughput)
+        if dt_fraction is None:
+            return base
+        return base * (dt_fraction / self.reference_dt_fraction) ** self.dt_exponent
 
+
+#: Cost of a step against the time-step fraction, fitted to the fidelity study's paper-scale runs
+#: (the same 23k-bead scene at dt 0.05, 0.1 and 0.2 t_c; docs/fidelity.md).
+DT_EXPONENT = 0.43
 
 #: The measurements behind :data:`DEFAULT_COST_MODEL`.
 MEASUREMENTS = """\
@@ -303,6 +313,7 @@ DEFAULT_COST_MODEL = CostModel(
     rotation_throughput=2.95e6,
     rotation_step_overhead=1.57e-4,
     provenance="measured 2026-12-12 on this 2-core VM, 1 rank; see drumlig.campaign.MEASUREMENTS",
+    dt_exponent=DT_EXPONENT,
 )
 
 # Random sequential addition: jamming coverage of equal disks in a plane (0.547) -- the most
@@ -451,7 +462,9 @@ def run_cost(scene: Scene, model: CostModel = DEFAULT_COST_MODEL) -> RunCost:
     fill = estimate_fill(scene, d)
     n = bed_particles(scene, d)
     rot_psteps = float(n) * d.rotation_steps
-    cpu = model.seconds("fill", fill.steps, fill.particle_steps) + model.seconds("rotation", d.rotation_steps, rot_psteps)
+    f = scene.numerics.dt_fraction
+    cpu = (model.seconds("fill", fill.steps, fill.particle_steps, f)
+           + model.seconds("rotation", d.rotation_steps, rot_psteps, f))
     return RunCost(scene.name, n, fill.steps, d.rotation_steps, fill.particle_steps + rot_psteps, cpu)
 
 
