@@ -353,8 +353,16 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
         folder = run_dir(root, v.name if v.is_run else v.base)
         from drumlig.runner import run_state
 
-        if not folder.exists() or run_state(folder).state != "done":
-            print(f"{v.name}: not done, left out", file=sys.stderr)
+        state = run_state(folder).state if folder.exists() else "not rendered"
+        if state == "failed" and v.is_run:  # a failure is a result: the knob broke the run
+            status = json.loads((folder / "status.json").read_text())
+            rows.append({"run": v.name, "label": v.label, "knob": v.knob, "state": "failed",
+                         "reason": status.get("reason"), "engine_cpu_s": engine_cpu(root, v.name),
+                         "cpu_s": engine_cpu(root, v.name), "speed_err": math.nan,
+                         "packing_err": math.nan})
+            continue
+        if state != "done":
+            print(f"{v.name}: {state}, left out", file=sys.stderr)
             continue
         facts = analyse_variant(root, v)
         data = cp.load(Path(facts["folder"]))
@@ -362,7 +370,7 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
         engine = engine_cpu_of(root, v, used_revolutions(v, facts, folder))
         overlaps = data["stability"].get("overlaps", {})
         row.update(
-            run=v.name, label=v.label, knob=v.knob,
+            run=v.name, label=v.label, knob=v.knob, state="done", reason="",
             engine_cpu_s=round(engine, 1), analysis_cpu_s=facts["analysis_cpu_s"],
             cpu_s=round(engine + facts["analysis_cpu_s"], 1),
             **wall_slip(Path(facts["folder"])),
@@ -383,16 +391,17 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
         rows.append(row)
     ref_cpu = next(r["cpu_s"] for r in rows if r["run"] == "ref")
     for r in rows:
-        r["cpu_ratio"] = round(ref_cpu / r["cpu_s"], 2) if r["cpu_s"] else math.nan
+        r["cpu_ratio"] = round(ref_cpu / r["cpu_s"], 2) if r["state"] == "done" and r["cpu_s"] else math.nan
     return rows
 
 
-COLUMNS = ["run", "knob", "label", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "cpu_ratio",
+COLUMNS = ["run", "knob", "label", "state", "cpu_s", "engine_cpu_s", "analysis_cpu_s", "cpu_ratio",
            "speed_err", "speed_err_over_spread", "packing_err", "packing_err_over_spread",
            "speed_ref_spread", "packing_ref_spread", "against", "speed_err_vs_base",
            "packing_err_vs_base", "regime", "under_share",
            "zone1_peak", "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent",
-           "wall_follow", "plate_follow", "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap"]
+           "wall_follow", "plate_follow", "n_atoms", "n_revolutions", "pair_overlap", "wall_overlap",
+           "reason"]
 
 
 def pareto_figure(rows: list[dict[str, Any]], path: Path) -> None:
