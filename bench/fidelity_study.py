@@ -104,6 +104,11 @@ def _a(name: str, knob: str, label: str, dump_every: int = 1, **analysis: Any) -
 
 
 ANALYSIS_VARIANTS = [
+    # the presets as users get them: 36 ring dumps per revolution (every 2nd of the study's 72)
+    Variant("draft_preset", "preset", "draft preset as rendered (36 ring dumps / rev)", base="draft",
+            dump_every=2),
+    Variant("standard_preset", "preset", "standard preset as rendered (dt 0.1, 36 ring dumps / rev)",
+            base="dt0.10", dump_every=2),
     _a("voxel0.1r", "voxel", "voxel 0.1 r (0.4 mm)", voxel_size=0.0004),
     _a("voxel0.4r", "voxel", "voxel 0.4 r (1.6 mm)", voxel_size=0.0016),
     _a("voxel0.8r", "voxel", "voxel 0.8 r (3.2 mm)", voxel_size=0.0032),
@@ -166,11 +171,18 @@ def read_ledger(root: Path) -> dict[str, list[dict[str, Any]]]:
 
 
 def _append_ledger(root: Path, name: str, entry: dict[str, Any]) -> None:
-    ledger = read_ledger(root)
-    ledger.setdefault(name, []).append(entry)
-    tmp = _ledger_path(root).with_suffix(".tmp")
-    tmp.write_text(json.dumps(ledger, indent=1))
-    os.replace(tmp, _ledger_path(root))
+    """Add one attempt to the ledger; several study processes may share it, hence the lock."""
+    import fcntl
+    import tempfile
+
+    with open(root / "cpu.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        ledger = read_ledger(root)
+        ledger.setdefault(name, []).append(entry)
+        fd, tmp = tempfile.mkstemp(dir=root, prefix=".cpu.", suffix=".json")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(ledger, indent=1))
+        os.replace(tmp, _ledger_path(root))
 
 
 def run_variant(root: Path, variant: Variant, np: int = 1) -> str:
@@ -185,11 +197,13 @@ def run_variant(root: Path, variant: Variant, np: int = 1) -> str:
     if state not in ("pending",):
         cmd.append("--resume")
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    # wait4 gives the CPU time of drumlig run and of everything it waited for (mpirun, ranks)
-    _, status, usage = os.wait4(proc.pid, 0)
-    rc = os.waitstatus_to_exitcode(status)
-    err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+    with open(folder / "study-run.stderr", "w+b") as errfile:  # a pipe could fill and block
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=errfile)
+        # wait4 gives the CPU time of drumlig run and of everything it waited for (mpirun, ranks)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = rc = os.waitstatus_to_exitcode(status)
+        errfile.seek(0)
+        err = errfile.read().decode(errors="replace").strip()
     _append_ledger(root, variant.name, {
         "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
         "wall_s": round(time.monotonic() - t0, 2),
@@ -262,6 +276,11 @@ def engine_split(folder: Path) -> tuple[float, float, float]:
              for m in re.finditer(r"^Loop time of ([0-9.eE+-]+) on", text, re.M)]
     fill = sum(t for pos, t in loops if marker < 0 or pos < marker)
     rotation = sum(t for pos, t in loops if marker >= 0 and pos > marker)
+    for resumed in folder.glob("log.resume-*.liggghts"):  # a resume only rotates
+        rotation += sum(float(m.group(1)) for m in re.finditer(
+            r"^Loop time of ([0-9.eE+-]+) on", resumed.read_text(errors="replace"), re.M))
+    if fill + rotation <= 0:
+        raise SystemExit(f"{folder}: no 'Loop time' lines in its logs")
     revs = float(RunRecord.load(folder).inputs["numerics"]["revolutions"])
     return fill, rotation, revs
 

@@ -119,6 +119,10 @@ def main() -> None:
     points = [(family, cfg, fr, beta, dt)
               for family in args.scenes.split(",")
               for dt, cfg, fr, beta in itertools.product(FAMILIES[family][2], FAMILIES[family][1], FROUDE, BETA)]
+    for point in points:  # gmsh is not thread-safe: render every point first, run in threads
+        name = run_name(*point)
+        if not (args.out / name / SCENE_FILE).is_file():
+            render_run(scene_for(*point), args.out, name=name, force=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         rows = list(pool.map(lambda point: run_one(args.out, *point), points))
     table = pd.DataFrame(rows)

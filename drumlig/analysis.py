@@ -247,6 +247,7 @@ class AnalysisOptions:
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),
             "packing_method": PACKING_METHOD,
+            "periodic_z": record.inputs["geometry"].get("ends") == "periodic",
             "revolutions": self.revolutions,
             "skip": float(skip),
             "ring_width": float(width),
@@ -521,6 +522,7 @@ class _RingPass(_FramePass):
             resolved["n_bins"],
             resolved["voxel_size"],
             speed_scale=free_fall_speed(float(record.inputs["geometry"]["drum_radius"])),
+            periodic_z=(tuple(d["z_range"]) if record.inputs["geometry"].get("ends") == "periodic" else None),
         )
         self.average = RingAverage(field_, float(d["omega"]), plan.t_start, period=plan.period,
                                    packing_every=resolved.get("packing_every", 1))

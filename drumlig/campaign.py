@@ -266,17 +266,17 @@ class CostModel:
     rotation_throughput: float
     rotation_step_overhead: float
     provenance: str = ""
-    #: A step costs ``(dt_fraction / 0.1) ** dt_exponent`` times a step at 0.1 t_c: longer steps
-    #: move beads further, so the neighbour lists are rebuilt more often (docs/fidelity.md).
+    #: A particle-step costs ``(dt_fraction / 0.1) ** dt_exponent`` times one at 0.1 t_c: longer
+    #: steps move beads further, so the neighbour lists are rebuilt more often (docs/fidelity.md).
     dt_exponent: float = 0.0
     reference_dt_fraction: float = 0.1
 
     def seconds(self, phase: str, steps: float, particle_steps: float, dt_fraction: float | None = None) -> float:
-        base = (steps * self.fill_step_overhead + particle_steps / self.fill_throughput if phase == "fill"
-                else steps * self.rotation_step_overhead + particle_steps / self.rotation_throughput)
-        if dt_fraction is None:
-            return base
-        return base * (dt_fraction / self.reference_dt_fraction) ** self.dt_exponent
+        overhead, throughput = ((self.fill_step_overhead, self.fill_throughput) if phase == "fill"
+                                else (self.rotation_step_overhead, self.rotation_throughput))
+        # the per-step overhead (moving meshes, output) does not depend on the step's length
+        factor = 1.0 if dt_fraction is None else (dt_fraction / self.reference_dt_fraction) ** self.dt_exponent
+        return steps * overhead + factor * particle_steps / throughput
 
 
 #: Cost of a step against the time-step fraction, fitted to the fidelity study's paper-scale runs

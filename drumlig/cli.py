@@ -17,7 +17,7 @@ from .errors import ConfigError, DrumligError
 from .fidelity import DEFAULT_FIDELITY, FIDELITIES, apply_fidelity
 from .scene import CONFIGS, ENDS, Geometry, Motion, Scene, small_scene
 
-FIDELITY_HELP = ("Fidelity preset, applied before the options below: "
+FIDELITY_HELP = ("Fidelity preset, applied over --scene/--small and under the explicit options: "
                  + "; ".join(f"{f.name}: {f.summary}" for f in FIDELITIES.values())
                  + " (measured error and cost: docs/fidelity.md).")
 
@@ -55,6 +55,9 @@ def scene_from_options(
     if cfg is not None and ratio is not None:
         raise ConfigError("give either --cfg or --ratio, not both")
     scene = Scene.from_toml(scene_file) if scene_file else (small_scene() if small else Scene())
+    # the preset sizes the drum in bead diameters: it must see the beads asked for
+    p = replace(scene.particles, **{k: v for k, v in {"radius": radius, "spread": spread}.items() if v is not None})
+    scene = scene.replace(particles=p)
     if fidelity is not None:
         scene = apply_fidelity(scene, fidelity)
     g = scene.geometry
@@ -66,7 +69,6 @@ def scene_from_options(
         g,
         **{k: v for k, v in {"drum_radius": drum_radius, "drum_length": drum_length, "ends": ends}.items() if v is not None},
     )
-    p = replace(scene.particles, **{k: v for k, v in {"radius": radius, "spread": spread}.items() if v is not None})
     motion = scene.motion
     if fr is not None:
         motion = Motion(froude=fr)

@@ -44,6 +44,8 @@ class Fidelity:
     drum_diameters : float or None
         Shorten the drum to this many mean bead diameters (never lengthen it): the preset is
         then the same for the paper's scene and for a smaller one.
+    max_revolutions : float or None
+        Cap the revolutions simulated (never raise them), for the same reason.
     geometry, numerics, output : mapping
         Overrides of the fields of those scene sections.
     """
@@ -52,6 +54,7 @@ class Fidelity:
     summary: str
     measured: str
     drum_diameters: float | None = None
+    max_revolutions: float | None = None
     geometry: Mapping[str, Any] = field(default_factory=dict)
     numerics: Mapping[str, Any] = field(default_factory=dict)
     output: Mapping[str, Any] = field(default_factory=dict)
@@ -74,17 +77,20 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
             "dt 0.2 t_c, 3 revolutions",
             "measured: see docs/fidelity.md",
             drum_diameters=5.0,
+            max_revolutions=3.0,
             geometry={"ends": "periodic"},
-            numerics={"dt_fraction": 0.2, "rolling_friction": 0.1, "revolutions": 3.0},
+            numerics={"dt_fraction": 0.2, "rolling_friction": 0.1},
         ),
         Fidelity(
             "standard",
-            "the defaults: the paper's full drum, dt 0.1 t_c, 4 revolutions",
+            "no change: the scene's own values (the defaults: full drum with plates, dt 0.1 t_c, "
+            "4 revolutions)",
             "measured: see docs/fidelity.md",
         ),
         Fidelity(
             "paper",
-            "the reference of the study: full drum, dt 0.05 t_c, 4 revolutions, 72 ring dumps per revolution",
+            "the study's reference: dt 0.05 t_c and 72 ring dumps per revolution (on the default "
+            "full drum with plates, 4 revolutions)",
             "the reference itself (error 0 by definition; its revolution-to-revolution spread is the floor)",
             numerics={"dt_fraction": 0.05},
             output={"ring_dumps_per_revolution": 72},
@@ -115,5 +121,8 @@ def apply_fidelity(scene: Scene, name: str) -> Scene:
     if preset.drum_diameters is not None:
         length = min(scene.geometry.drum_length, preset.drum_diameters * 2 * scene.particles.radius)
         overrides.setdefault("geometry", {})["drum_length"] = length
+    if preset.max_revolutions is not None:
+        revolutions = min(scene.numerics.revolutions, preset.max_revolutions)
+        overrides.setdefault("numerics", {})["revolutions"] = revolutions
     sections = {s: dataclasses.replace(getattr(scene, s), **values) for s, values in overrides.items()}
     return scene.replace(**sections)

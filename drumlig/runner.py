@@ -1340,7 +1340,7 @@ class LocalRunner(Runner):
         old_handlers: dict[int, Any] = {}
 
         def escalate() -> None:
-            if proc is not None and proc.poll() is None:
+            if proc is not None and _reap(proc) is None:
                 _kill_tree(proc, signal.SIGKILL)
 
         def on_signal(signum: int, frame: Any) -> None:
@@ -1427,7 +1427,7 @@ class LocalRunner(Runner):
             # callback error or stop request (e.g. a campaign's), KeyboardInterrupt outside the
             # handler, ...: never leave the engine.  SIGTERM lets a serial engine write its
             # forced restart; drain its last lines so that the restart can be adopted.
-            if proc is not None and proc.poll() is None:
+            if proc is not None and _reap(proc) is None:
                 _kill_tree(proc, signal.SIGTERM)
                 timer = threading.Timer(self.term_timeout, escalate)
                 timer.daemon = True
@@ -1542,20 +1542,24 @@ class LocalRunner(Runner):
             time.sleep(0.02)
 
 
+_REAP_LOCK = threading.Lock()
+
+
 def _reap(proc: subprocess.Popen[bytes]) -> int | None:
     """The engine's exit code once it has exited (None before), reaped with ``wait4`` so that
     its CPU time, and that of the ranks mpirun waited for, lands in ``proc.cpu_time_s``."""
-    if proc.returncode is not None:
+    with _REAP_LOCK:  # the signal path, the SIGKILL timer and _wait may all ask
+        if proc.returncode is not None:
+            return proc.returncode
+        try:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        except ChildProcessError:  # reaped by someone else: the code is lost with the usage
+            return proc.poll()
+        if pid == 0:
+            return None
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        proc.cpu_time_s = round(usage.ru_utime + usage.ru_stime, 3)  # type: ignore[attr-defined]
         return proc.returncode
-    try:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-    except ChildProcessError:  # reaped elsewhere (Popen.poll): the code is known, the usage lost
-        return proc.poll()
-    if pid == 0:
-        return None
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    proc.cpu_time_s = round(usage.ru_utime + usage.ru_stime, 3)  # type: ignore[attr-defined]
-    return proc.returncode
 
 
 class _RestartUnreadable(Exception):

@@ -255,18 +255,22 @@ def test_loop_samples():
     m = CostModel(1e6, 1e-5, 1e6, 1e-4)
     assert m.seconds("fill", 10, 1e6) == pytest.approx(1.0001)
     assert m.seconds("rotation", 10, 1e6) == pytest.approx(1.001)
-    # a step's cost grows with the time-step fraction: dt 4x longer, each step 2^(2 x 0.5) x dearer
-    m2 = CostModel(1e6, 0.0, 1e6, 0.0, dt_exponent=0.5)
-    assert m2.seconds("rotation", 10, 1e6, dt_fraction=0.4) == pytest.approx(2.0)
-    assert m2.seconds("rotation", 10, 1e6, dt_fraction=0.1) == pytest.approx(1.0)
+    # a particle-step's cost grows with the time-step fraction (4x longer, 4^0.5 x dearer); the
+    # per-step overhead does not
+    m2 = CostModel(1e6, 0.0, 1e6, 0.1, dt_exponent=0.5)
+    assert m2.seconds("rotation", 10, 1e6, dt_fraction=0.4) == pytest.approx(1.0 + 2.0)
+    assert m2.seconds("rotation", 10, 1e6, dt_fraction=0.1) == pytest.approx(1.0 + 1.0)
 
 
 def test_cost_estimate_follows_the_fidelity_preset():
     from drumlig.fidelity import apply_fidelity
 
-    paper, draft = run_cost(Scene()), run_cost(apply_fidelity(Scene(), "draft"))
-    # the draft's beads (1/4), steps (1/2 x 3/4) and dearer steps (2^0.43): about 11x less CPU
-    assert 6 < paper.cpu_seconds / draft.cpu_seconds < 20
+    standard, draft = run_cost(Scene()), run_cost(apply_fidelity(Scene(), "draft"))
+    # the draft's beads (1/4), steps (1/2 x 3/4) and dearer particle-steps (2^0.43): measured
+    # 11x less CPU than the paper preset (docs/fidelity.md), about 7x less than the standard one
+    assert 5 < standard.cpu_seconds / draft.cpu_seconds < 10
+    small = small_scene()
+    assert run_cost(apply_fidelity(small, "draft")).cpu_seconds < run_cost(small).cpu_seconds
 
 
 # ============================================================================================

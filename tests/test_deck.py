@@ -46,6 +46,16 @@ def test_only_what_the_scene_needs():
     assert "rolling_friction cdt" in rolling and "coefficientRollingFriction" in rolling
 
 
+def test_ring_dump_of_a_pipe_thinner_than_a_bead_reaches_the_axis():
+    # C3 in a 10 cm drum: pipe 6.7 mm, ring dumps from Rp - 2 r_max < 0; LIGGGHTS refuses a
+    # cylinder region of radius 0 ("Illegal region cylinder command", found by the stability matrix)
+    thin, _ = deck_texts(small_scene(geometry=Geometry.from_config("C3", drum_radius=0.1, drum_length=0.024)))
+    assert "region ring_inner" not in thin
+    assert re.search(r"region ring_zone cylinder z 0\. 0\. [0-9.]+ ", thin)
+    wide, _ = deck_texts(small_scene())
+    assert "region ring_zone intersect 2 ring_outer ring_inner" in wide
+
+
 def test_resume_deck_reads_the_restart_and_skips_the_fill():
     _, resume = deck_texts(small_scene())
     assert "read_restart ${restart_file}" in resume

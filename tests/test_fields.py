@@ -137,6 +137,22 @@ def test_ring_packing_of_spheres_inside_bins():
     assert rf.params["voxel_size"] == pytest.approx(r / 10)
 
 
+def test_periodic_slab_counts_a_sphere_cut_by_the_box_end_at_the_other_end():
+    """A sphere straddling z = 0 of a periodic box: half of it is cut off at z = 0 and comes back
+    through z = L; without the images only the half inside is counted."""
+    r = 0.0015
+    pos = at_angle(9.0, z=0.0004)  # its centre just inside, 0.4 mm from the end
+    full = 4 / 3 * math.pi * r**3
+    periodic = ring(voxel_size=r / 10, periodic_z=ZR).compute(pos, np.zeros_like(pos), r)
+    closed = ring(voxel_size=r / 10).compute(pos, np.zeros_like(pos), r)
+    assert periodic.solid_volume.sum() == pytest.approx(full, rel=5e-3)
+    h = r - 0.0004  # the cap beyond z = 0
+    cap = math.pi * h**2 * (3 * r - h) / 3
+    assert closed.solid_volume.sum() == pytest.approx(full - cap, rel=5e-3)
+    assert periodic.count.sum() == closed.count.sum() == 1  # velocities see the centre once
+    assert periodic.params["periodic_z"] == ZR
+
+
 def test_ring_results_before_compute_raise():
     rf = ring()
     with pytest.raises(NotComputedError):

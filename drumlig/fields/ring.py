@@ -77,6 +77,20 @@ def _positive(value, name: str) -> float:
     return v
 
 
+def periodic_images(positions: np.ndarray, radii: np.ndarray, z_range: tuple[float, float]):
+    """The spheres plus their images one period along z of those that cross an end of the
+    periodic box ``z_range`` (m), so that a volume cut off at one end is counted at the other.
+
+    Returns positions (M, 3) and radii (M,), the originals first."""
+    z0, z1 = z_range
+    period = z1 - z0
+    z = positions[:, 2]
+    low, high = z - radii < z0, z + radii > z1
+    shifted = [positions[low] + (0.0, 0.0, period), positions[high] - (0.0, 0.0, period)]
+    return (np.concatenate([positions, *shifted]),
+            np.concatenate([radii, radii[low], radii[high]]))
+
+
 class RingField:
     """Velocity and packing per angular bin in the ring of interest around the pipe, one frame.
 
@@ -100,6 +114,9 @@ class RingField:
         Compute the packing (needs radii). ``False`` skips the voxel work.
     voxel_origin : 3 floats
         Anchor of the voxel lattice.
+    periodic_z : (zlo, zhi) or None
+        The axial period of a periodic slab (m): spheres crossing one end are also counted,
+        as images, at the other; without it a slab of 5 d reads about 3 % low.
 
     Results (after :meth:`compute`, else :class:`~drumlig.errors.NotComputedError`):
     ``count`` (particles whose centre is in the bin), ``speed`` (mean |v|, NaN in an empty bin),
@@ -118,6 +135,7 @@ class RingField:
         speed_scale: float,
         packing: bool = True,
         voxel_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        periodic_z: tuple[float, float] | None = None,
     ):
         self.pipe_radius = _positive(pipe_radius, "pipe_radius")
         self.ring_width = _positive(ring_width, "ring_width")
@@ -137,6 +155,9 @@ class RingField:
         self.voxel_origin = tuple(float(v) for v in voxel_origin)
         if len(self.voxel_origin) != 3:
             raise ConfigError(f"voxel_origin must have 3 coordinates, got {voxel_origin!r}")
+        self.periodic_z = None if periodic_z is None else tuple(float(v) for v in periodic_z)
+        if self.periodic_z is not None and not (len(self.periodic_z) == 2 and self.periodic_z[1] > self.periodic_z[0]):
+            raise ConfigError(f"periodic_z must be (zlo, zhi) with zlo < zhi, got {periodic_z!r}")
         self._voxel_used: float | None = self.voxel_size
         self._res: dict[str, np.ndarray] | None = None
         self._column_cache: tuple[tuple, ColumnCache] | None = None
@@ -193,6 +214,7 @@ class RingField:
             "voxel_origin": self.voxel_origin,
             "edge_subsamples": DEFAULT_EDGE_SUBSAMPLES if self.with_packing else None,
             "packing_method": "chords" if self.with_packing else None,
+            "periodic_z": self.periodic_z,
         }
 
     def angular_bin(self, x, y) -> np.ndarray:
@@ -275,18 +297,21 @@ class RingField:
         if do_packing:
             h = self.voxel_size if self.voxel_size is not None else default_voxel_size(rad)
             self._voxel_used = h
-            if len(idx) and np.any(rad[idx] > 0):
+            ppos, prad = pos[idx], rad[idx]
+            if self.periodic_z is not None:
+                ppos, prad = periodic_images(pos, rad, self.periodic_z)
+            if len(ppos) and np.any(prad > 0):
                 # Keep only the candidates that do reach the ring with their own radius.
-                ri = rad[idx]
+                prho = np.hypot(ppos[:, 0], ppos[:, 1])
                 reach_ok = (
-                    (rho + ri > self.pipe_radius)
-                    & (rho - ri < self.r_outer)
-                    & (pz + ri > zlo)
-                    & (pz - ri < zhi)
+                    (prho + prad > self.pipe_radius)
+                    & (prho - prad < self.r_outer)
+                    & (ppos[:, 2] + prad > zlo)
+                    & (ppos[:, 2] - prad < zhi)
                 )
                 cnt = voxel_counts_in_bins(
-                    pos[idx[reach_ok]],
-                    ri[reach_ok],
+                    ppos[reach_ok],
+                    prad[reach_ok],
                     self.bin_of_point,
                     nb,
                     h,
