@@ -86,8 +86,10 @@ def load(folder: Path) -> dict:
             "stability": stability}
 
 
-def rel_l2(run: pd.DataFrame, ref: pd.DataFrame, column: str) -> dict[str, float]:
-    """Relative L2 error of ``column`` and the spreads, over the bins finite in both."""
+def rel_l2(run: pd.DataFrame, ref: pd.DataFrame, column: str, min_count: float = 0.0) -> dict[str, float]:
+    """Relative L2 error of ``column`` and the spreads, over the bins finite in both where the
+    reference holds at least ``min_count`` particles per frame on average (a bin visited by a
+    bead now and then has a mean speed that is noise)."""
     std = f"{column}_std"
     if len(run.index) != len(ref.index) or not (run.index == ref.index).all():
         raise ValueError(f"bins differ: run has {len(run)} bins, reference {len(ref)}")
@@ -96,6 +98,8 @@ def rel_l2(run: pd.DataFrame, ref: pd.DataFrame, column: str) -> dict[str, float
     a = run[column].to_numpy(float)
     b = ref[column].to_numpy(float)
     ok = np.isfinite(a) & np.isfinite(b)
+    if min_count > 0 and "count" in ref:
+        ok &= ref["count"].to_numpy(float) >= min_count
     n = int(ok.sum())
     if n == 0:
         return {"err": math.nan, "ref_spread": math.nan, "run_spread": math.nan, "bins": 0}
@@ -130,10 +134,10 @@ def _num(x) -> float:
         return math.nan
 
 
-def row(run: dict, ref: dict, role: str) -> dict:
+def row(run: dict, ref: dict, role: str, min_count: float = 0.0) -> dict:
     p, q = run["profile"], ref["profile"]
-    sp = rel_l2(p, q, "speed_scaled")
-    pk = rel_l2(p, q, "packing")
+    sp = rel_l2(p, q, "speed_scaled", min_count)
+    pk = rel_l2(p, q, "packing", min_count)
     z, r, s = run["zones"], run["regime"], run["scene"]
     nrev = p["n_revolutions"].iloc[0] if "n_revolutions" in p else math.nan
 

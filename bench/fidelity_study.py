@@ -44,6 +44,10 @@ from typing import Any
 REFERENCE_NUMERICS = {"dt_fraction": 0.05, "revolutions": 4.0, "transient_revolutions": 1.0}
 REFERENCE_OUTPUT = {"ring_dumps_per_revolution": 72, "full_dumps_per_revolution": 4}
 RPM, BETA, CFG = 20.0, 0.5, "C2"
+#: Bins compared: those the reference fills with at least this many beads per frame on average.
+#: The bins on top of the pipe are visited by a bead now and then (0.02 per frame): their mean
+#: speed is noise, and alone it made the dt 0.1 run's speed error 0.044 instead of 0.011.
+MIN_COUNT = 1.0
 
 
 @dataclass(frozen=True)
@@ -385,7 +389,7 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
             continue
         facts = analyse_variant(root, v)
         data = cp.load(Path(facts["folder"]))
-        row = cp.row(data, ref, "reference" if v.name == "ref" else v.knob)
+        row = cp.row(data, ref, "reference" if v.name == "ref" else v.knob, MIN_COUNT)
         engine = engine_cpu_of(root, v, used_revolutions(v, facts, folder))
         overlaps = data["stability"].get("overlaps", {})
         row.update(
@@ -401,7 +405,7 @@ def table_rows(root: Path) -> list[dict[str, Any]]:
         base_folder = run_dir(root, base_name)
         if base_name != "ref" and base_folder.exists() and run_state(base_folder).state == "done":
             base = cp.load(Path(analyse_variant(root, VARIANTS[base_name])["folder"]))
-            one = cp.row(data, base, "base")
+            one = cp.row(data, base, "base", MIN_COUNT)
             row.update(against=base_name, speed_err_vs_base=one["speed_err"],
                        packing_err_vs_base=one["packing_err"])
         else:
