@@ -218,7 +218,11 @@ def run_variant(root: Path, variant: Variant, np: int = 1) -> str:
 
 def cmd_run(args: argparse.Namespace) -> None:
     names = args.only.split(",") if args.only else [v.name for v in RUN_VARIANTS]
-    variants = [VARIANTS[n] for n in names if VARIANTS[n].is_run]
+    unknown = [n for n in names if n not in VARIANTS or not VARIANTS[n].is_run]
+    if unknown:
+        raise SystemExit(f"--only {','.join(unknown)}: not run variants; allowed: "
+                         f"{', '.join(v.name for v in RUN_VARIANTS)}")
+    variants = [VARIANTS[n] for n in names]
     for v in variants:  # render first: a bad scene stops before any CPU is spent
         ensure_rendered(args.root, v)
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
