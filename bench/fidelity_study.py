@@ -373,13 +373,13 @@ def used_revolutions(variant: Variant, facts: dict[str, Any], folder: Path) -> f
 def table_rows(root: Path) -> list[dict[str, Any]]:
     import compare_profiles as cp
 
+    from drumlig.runner import run_state
+
     ref_facts = analyse_variant(root, VARIANTS["ref"])
     ref = cp.load(Path(ref_facts["folder"]))
     rows = []
     for v in RUN_VARIANTS + ANALYSIS_VARIANTS:
         folder = run_dir(root, v.name if v.is_run else v.base)
-        from drumlig.runner import run_state
-
         state = run_state(folder).state if folder.exists() else "not rendered"
         if state == "failed" and v.is_run:  # a failure is a result: the knob broke the run
             status = json.loads((folder / "status.json").read_text())

@@ -78,7 +78,7 @@ from .errors import AnalysisError, ConfigError, DrumligError, DumpError, RunFold
 from .files import plain
 from .fields.ring import RingAverage, RingField, free_fall_speed
 from .fields.section import SectionField
-from .fields.voxel import DEFAULT_VOXEL_FRACTION
+from .fields.voxel import DEFAULT_VOXEL_FRACTION, PRISM_METHOD
 from .regime import RegimeCall, RegimeOptions, ZoneMetrics, ZoneOptions, classify, summary_record, zone_metrics
 from .workspace import RunRecord, find_runs
 
@@ -135,9 +135,6 @@ def _opt_positive(value: Any, name: str, unit: str = "m") -> None:
 
 #: Default of :attr:`AnalysisOptions.packing_every` (see docs/analysis.md for its measured cost).
 PACKING_EVERY = 1
-#: How the ring's prism bins get their solid volume (:func:`drumlig.fields.voxel.sphere_volume_in_bins`);
-#: recorded in the resolved options, so that it is part of the cache key.
-PACKING_METHOD = "chords"
 
 
 @dataclass(frozen=True)
@@ -246,7 +243,7 @@ class AnalysisOptions:
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),
-            "packing_method": PACKING_METHOD,
+            "packing_method": PRISM_METHOD,  # in the cache key
             "periodic_z": record.inputs["geometry"].get("ends") == "periodic",
             "revolutions": self.revolutions,
             "skip": float(skip),
@@ -522,7 +519,7 @@ class _RingPass(_FramePass):
             resolved["n_bins"],
             resolved["voxel_size"],
             speed_scale=free_fall_speed(float(record.inputs["geometry"]["drum_radius"])),
-            periodic_z=(tuple(d["z_range"]) if record.inputs["geometry"].get("ends") == "periodic" else None),
+            periodic_z=tuple(d["z_range"]) if resolved["periodic_z"] else None,
         )
         self.average = RingAverage(field_, float(d["omega"]), plan.t_start, period=plan.period,
                                    packing_every=resolved.get("packing_every", 1))

@@ -14,7 +14,7 @@ from typing import Any
 import click
 
 from .errors import ConfigError, DrumligError
-from .fidelity import DEFAULT_FIDELITY, FIDELITIES, apply_fidelity
+from .fidelity import DEFAULT_FIDELITY, FIDELITIES, apply_fidelity, get_fidelity
 from .scene import CONFIGS, ENDS, Geometry, Motion, Scene, small_scene
 
 FIDELITY_HELP = ("Fidelity preset, applied over --scene/--small and under the explicit options: "
@@ -286,7 +286,7 @@ def sweep(grid_file, scene_file, small, fr, rpm, beta, cfg, ratio, drum_radius, 
         "dt_fraction": dt_fraction, "stiffness_scale": stiffness_scale, "mixing_rule": mixing_rule,
         "rolling_friction": rolling_friction, "revolutions": revolutions, "settle_time": settle_time,
         "mesh_size": mesh_size, "seed": seed}
-    apply_fidelity(Scene(), fidelity)  # an unknown name is one error, not one skip per point
+    get_fidelity(fidelity)  # an unknown name is one error, not one skip per point
     fixed = dict(scene_file=scene_file, small=small, drum_radius=drum_radius, drum_length=drum_length,
                  radius=radius, spread=spread, ends=ends, numerics=numerics, fidelity=fidelity)
     axes = {"cfg": campaign.parse_names(cfg, "--cfg", CONFIGS) if cfg else None,

@@ -20,7 +20,7 @@ from typing import Any
 from .errors import ConfigError
 from .scene import Scene
 
-__all__ = ["FIDELITIES", "DEFAULT_FIDELITY", "Fidelity", "apply_fidelity", "fidelity_names"]
+__all__ = ["FIDELITIES", "DEFAULT_FIDELITY", "Fidelity", "apply_fidelity", "get_fidelity"]
 
 _SECTIONS = ("geometry", "numerics", "output")
 
@@ -101,22 +101,17 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
 DEFAULT_FIDELITY = "standard"
 
 
-def fidelity_names() -> tuple[str, ...]:
-    return tuple(FIDELITIES)
+def get_fidelity(name: str) -> Fidelity:
+    """The preset called ``name``; :class:`ConfigError` naming the allowed ones otherwise."""
+    try:
+        return FIDELITIES[name]
+    except KeyError:
+        raise ConfigError(f"--fidelity {name!r} is unknown; allowed: {', '.join(FIDELITIES)}") from None
 
 
 def apply_fidelity(scene: Scene, name: str) -> Scene:
-    """``scene`` with the preset ``name``'s values set.
-
-    Raises
-    ------
-    ConfigError
-        ``name`` is not a preset.
-    """
-    try:
-        preset = FIDELITIES[name]
-    except KeyError:
-        raise ConfigError(f"--fidelity {name!r} is unknown; allowed: {', '.join(FIDELITIES)}") from None
+    """``scene`` with the preset ``name``'s values set (ConfigError for an unknown name)."""
+    preset = get_fidelity(name)
     overrides = preset.overrides()
     if preset.drum_diameters is not None:
         length = min(scene.geometry.drum_length, preset.drum_diameters * 2 * scene.particles.radius)

@@ -36,7 +36,7 @@ ENDS = ("plates", "periodic")
 #: LIGGGHTS-NOTES: t_c/3 was stable on a slab, t_c/2 blew up. drumlig's decks (docs/fidelity.md,
 #: bench/stability_matrix.py over C0/C3, Fr 0.0224/0.357, beta -1/2): no bead lost up to 0.5,
 #: every fill loses beads at 0.6, overlaps and kinetic-energy peaks grow from 0.5. 0.2 keeps a
-#: margin of 2.5 below the last stable fraction and of 1.5 below the slab's.
+#: margin of 2.5 below the last stable fraction and of 1.7 below the slab's t_c/3.
 DT_FRACTION_LIMIT = 0.2
 
 

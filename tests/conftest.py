@@ -11,6 +11,9 @@ import pytest
 from drumlig.scene import Fill, Numerics, Output, small_scene
 from drumlig.workspace import render_run
 
+HAVE_ENGINE = bool(shutil.which("liggghts") or shutil.which("lmp_liggghts"))
+needs_engine = pytest.mark.skipif(not HAVE_ENGINE, reason="LIGGGHTS not installed")
+
 
 def engine_path() -> str:
     path = shutil.which("lmp_liggghts") or shutil.which("liggghts")

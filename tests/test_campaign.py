@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import needs_engine
 from drumlig import campaign
 from drumlig.campaign import (
     DEFAULT_COST_MODEL,
@@ -35,8 +36,6 @@ from drumlig.runner import read_status, run_state
 from drumlig.scene import CONFIGS, Fill, Numerics, Scene, small_scene
 from drumlig.workspace import RunRecord, render_run
 
-HAVE_ENGINE = shutil.which("liggghts") or shutil.which("lmp_liggghts")
-needs_engine = pytest.mark.skipif(not HAVE_ENGINE, reason="LIGGGHTS not installed")
 
 #: ~5-10 s runs: the small scene with a token rotation and a short settle.
 TINY = Numerics(mesh_size=0.008, settle_time=0.1, revolutions=0.05, transient_revolutions=0.0)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from conftest import needs_engine
 from drumlig import runner
 from drumlig.errors import ConfigError, EngineError, RunFolderError
 from drumlig.runner import (
@@ -42,8 +43,6 @@ from drumlig.runner import (
     write_status,
 )
 
-HAVE_ENGINE = shutil.which("liggghts") or shutil.which("lmp_liggghts")
-needs_engine = pytest.mark.skipif(not HAVE_ENGINE, reason="LIGGGHTS not installed")
 needs_mpi = pytest.mark.skipif(not shutil.which("mpirun"), reason="mpirun not installed")
 
 

@@ -4,7 +4,6 @@ on a real short LIGGGHTS run."""
 from __future__ import annotations
 
 import json
-import shutil
 import struct
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from conftest import needs_engine
 from drumlig.errors import ConfigError
 from drumlig.runner import RunInfo, ThermoRow, write_status
 from drumlig.stability import StabilityOptions, frame_overlaps, ke_summary, stability_report
@@ -198,7 +198,7 @@ def test_report_reads_multichunk_dumps(tmp_path):
 
 
 @pytest.mark.engine
-@pytest.mark.skipif(not (shutil.which("liggghts") or shutil.which("lmp_liggghts")), reason="LIGGGHTS not installed")
+@needs_engine
 def test_report_on_real_hand_run(tmp_path):
     try:
         from test_runner import hand_run

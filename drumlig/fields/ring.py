@@ -29,6 +29,7 @@ from drumlig.errors import AnalysisError, ConfigError, NotComputedError
 from drumlig.fields.voxel import (
     DEFAULT_EDGE_SUBSAMPLES,
     DEFAULT_VOXEL_FRACTION,
+    PRISM_METHOD,
     ColumnCache,
     annular_sector_volume,
     default_voxel_size,
@@ -213,7 +214,7 @@ class RingField:
             "packing": self.with_packing,
             "voxel_origin": self.voxel_origin,
             "edge_subsamples": DEFAULT_EDGE_SUBSAMPLES if self.with_packing else None,
-            "packing_method": "chords" if self.with_packing else None,
+            "packing_method": PRISM_METHOD if self.with_packing else None,
             "periodic_z": self.periodic_z,
         }
 
@@ -299,7 +300,7 @@ class RingField:
             self._voxel_used = h
             ppos, prad = pos[idx], rad[idx]
             if self.periodic_z is not None:
-                ppos, prad = periodic_images(pos, rad, self.periodic_z)
+                ppos, prad = periodic_images(ppos, prad, self.periodic_z)
             if len(ppos) and np.any(prad > 0):
                 # Keep only the candidates that do reach the ring with their own radius.
                 prho = np.hypot(ppos[:, 0], ppos[:, 1])

@@ -118,6 +118,8 @@ __all__ = [
 
 #: Default voxel edge as a fraction of the mean sphere radius (see the module docstring).
 DEFAULT_VOXEL_FRACTION = 0.2
+#: How prism bins get their solid volume by default: exact z-chords per (x, y) column.
+PRISM_METHOD = "chords"
 
 # Elements of one batched cube array (float64 distances and int32 keys: ~50 MB at this size; on
 # the column path one batch of disks: float64 chords and int64 keys, ~70 MB).
@@ -589,7 +591,7 @@ def voxel_counts_in_bins(
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
     edge_subsamples: int | None = None,
-    prism_method: str = "chords",
+    prism_method: str = PRISM_METHOD,
     column_cache: ColumnCache | None = None,
 ) -> np.ndarray:
     """Number of unique solid voxels in each bin, shape ``(n_bins,)`` float.
@@ -718,7 +720,7 @@ def sphere_volume_in_bins(
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     prism_z_range: tuple[float, float] | None = None,
     edge_subsamples: int | None = None,
-    prism_method: str = "chords",
+    prism_method: str = PRISM_METHOD,
     column_cache: ColumnCache | None = None,
 ) -> np.ndarray:
     """Solid volume (m^3) of the union of spheres inside each bin, on a voxel lattice.
