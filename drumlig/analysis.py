@@ -148,8 +148,8 @@ class AnalysisOptions:
         run's mean particle radius (0.8 mm for 4 mm beads).
     packing_every : int
         Voxel packing on every k-th ring frame of a revolution only (velocities use every
-        frame). At the default voxel size the packing is 5 to 9 % of an analysis' cost
-        (``bench/bench_analysis.py``), so k > 1 only pays at small voxels.
+        frame). At the default voxel size the packing costs about 0.9 ms per ring frame, 7 to 18 %
+        of an analysis (72 to 216 ring frames; ``bench/bench_analysis.py``, docs/analysis.md).
     revolutions : int or None
         Most complete revolutions to average, the first ones after the skip (None: all).
     skip : float or None
