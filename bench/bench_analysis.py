@@ -9,10 +9,12 @@ velocity on top, at the deck's dump cadence (36 ring frames and 4 full frames a 
 Printed: particle-frames handled per second (every particle of every frame read: the ring dumps
 hold only the particles near the pipe, the full dumps the whole bed) for the frame passes alone
 and for the whole call (with the figures and VTK files), where the time goes (reading, ring
-field with its voxel packing, section map, outputs) and the voxel share, for a few voxel sizes
-and for both prism methods of :mod:`drumlig.fields.voxel` (``chords``: the column path, the
-default; ``voxels``: the 3D voxels summed per column, the method before it); then the change of
-the averaged packing profile between the methods and the cost of a cached re-analysis.
+field with its voxel packing, section map, outputs) and the voxel share (the time in the ring's
+packing, ``RingField._solid_volume``, over the whole call), for a few voxel sizes and for the
+ring's packing methods (``polar``: the rays of :mod:`drumlig.fields.annulus`, the
+default; ``chords``: the square columns of :mod:`drumlig.fields.voxel`; ``voxels``: 3D voxels
+summed per column); then the change of the averaged packing profile between the methods and the
+cost of a cached re-analysis.
 
 ``--run DIR`` analyses an existing run folder instead (a real LIGGGHTS run; its dumps are only
 read, its ``analysis/`` folder is rewritten). Every figure is the best of ``--repeat`` calls, the
@@ -23,7 +25,7 @@ the change between methods is that of one frame, not averaged over frames as on 
 ``--packing-every 1,2,4`` times ``AnalysisOptions.packing_every`` too.
 
 Run: ``python bench/bench_analysis.py [--revolutions N] [--keep DIR] [--run DIR] [--repeat N]
-[--fractions 0.4,0.2,0.1] [--methods chords,voxels] [--packing-every 1]``.
+[--fractions 0.4,0.2,0.1] [--methods polar,chords,voxels] [--packing-every 1]``.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import drumlig.fields.ring as ring_module  # noqa: E402
+from drumlig.fields.ring import PACKING_METHODS, RingField  # noqa: E402
 from drumlig.analysis import AnalysisOptions, analyse_run  # noqa: E402
 from drumlig.scene import Scene  # noqa: E402
 from drumlig.workspace import RunRecord, render_run  # noqa: E402
@@ -63,7 +65,7 @@ def make_bed(rec: RunRecord, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     m, nz = int(rd / a) + 2, int(length / a) + 2
     grid = np.stack(np.meshgrid(np.arange(-m, m + 1), np.arange(-m, m + 1), np.arange(-1, nz), indexing="ij"), -1)
     p = (grid.reshape(-1, 3)[:, None, :] * a + basis[None]).reshape(-1, 3) + rng.uniform(0, a, 3)
-    p += rng.uniform(-0.3e-3, 0.3e-3, p.shape)
+    p += rng.uniform(-0.1e-3, 0.1e-3, p.shape)  # overlaps below 0.2 r (a DEM bed's: below 0.06 r)
     rho = np.hypot(p[:, 0], p[:, 1])
     rmax = max(d["class_radii"])
     ok = (rho < rd - rmax) & (rho > rp + rmax) & (p[:, 1] < d["h0"]) & (p[:, 2] > rmax) & (p[:, 2] < length - rmax)
@@ -92,22 +94,32 @@ def synthetic_run(root: Path, revolutions: int) -> tuple[Path, int]:
 
 
 class VoxelClock:
-    """Wraps the ring's voxel counter to time it (and to force its prism method)."""
+    """Times the ring's packing (``RingField._solid_volume``, every method and fallback in it);
+    a context that patches the class."""
 
-    def __init__(self, method: str):
+    def __init__(self):
         self.seconds = 0.0
         self.calls = 0
-        self.method = method
-        self.real = ring_module.voxel_counts_in_bins
+        self.fallbacks = 0  # polar frames done on the square columns (deep overlaps)
+        self.real = RingField._solid_volume
 
-    def __call__(self, *args, **kwargs):
-        kwargs["prism_method"] = self.method
-        t0 = time.perf_counter()
-        try:
-            return self.real(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - t0
-            self.calls += 1
+    def __enter__(self):
+        clock = self
+
+        def timed(field, *args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return clock.real(field, *args, **kwargs)
+            finally:
+                clock.seconds += time.perf_counter() - t0
+                clock.calls += 1
+                clock.fallbacks = max(clock.fallbacks, field.packing_fallbacks)
+
+        RingField._solid_volume = timed
+        return self
+
+    def __exit__(self, *exc):
+        RingField._solid_volume = self.real
 
 
 def particle_frames(result) -> int:
@@ -120,16 +132,13 @@ def particle_frames(result) -> int:
 
 
 def timed_analysis(run: Path, voxel_size: float, method: str, packing_every: int = 1) -> dict:
-    clock = VoxelClock(method)
-    ring_module.voxel_counts_in_bins = clock
-    try:
+    with VoxelClock() as clock:
         t0 = time.perf_counter()
-        result = analyse_run(run, AnalysisOptions(voxel_size=voxel_size, packing_every=packing_every), force=True)
+        options = AnalysisOptions(voxel_size=voxel_size, packing_every=packing_every, packing_method=method)
+        result = analyse_run(run, options, force=True)
         whole = time.perf_counter() - t0
-    finally:
-        ring_module.voxel_counts_in_bins = clock.real
     t = dict(result.record["timings_s"])
-    t.update(whole=whole, voxels=clock.seconds, voxel_calls=clock.calls)
+    t.update(whole=whole, voxels=clock.seconds, voxel_calls=clock.calls, fallbacks=clock.fallbacks)
     return {"t": t, "result": result}
 
 
@@ -137,7 +146,7 @@ def rel_l2(a, b) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels"), every=(1,)) -> None:
+def bench(run: Path, fractions, repeat: int, methods=PACKING_METHODS, every=(1,)) -> None:
     rec = RunRecord.load(run)
     r_mean = rec.derived["radius_mean"]
     analyse_run(run, AnalysisOptions(revolutions=1), force=True)  # warm-up: imports, font cache
@@ -155,8 +164,9 @@ def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels"), every
     print(f"best of {repeat} calls each, cases interleaved\n")
     print("| voxel h | h / r | method | packing every | frames | particle-frames | frame passes s | "
           "particle-frames / s (passes) | whole call s | particle-frames / s (whole) | reading | ring w/o voxels | "
-          "voxels | ms per voxel frame | section | outputs | voxel share of passes | voxel share of the call |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "voxels | ms per voxel frame | polar frames fallen back | section | outputs | voxel share of passes | "
+          "voxel share of the call |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for case in cases:
         f, method, k = case
         t, result = best[case], last[case]
@@ -168,7 +178,7 @@ def bench(run: Path, fractions, repeat: int, methods=("chords", "voxels"), every
         per_frame = t["voxels"] / max(t["voxel_calls"], 1) * 1e3
         print(f"| {f * r_mean * 1e3:.2f} mm | {f:.2f} | {method} | {k} | {nf} | {pf} | {passes:.2f} | "
               f"{pf / passes:.3g} | {t['whole']:.2f} | {pf / t['whole']:.3g} | {reading:.2f} s | {ring_only:.2f} s | "
-              f"{t['voxels']:.3f} s | {per_frame:.2f} | {t['section'] - t['section_reading']:.2f} s | "
+              f"{t['voxels']:.3f} s | {per_frame:.2f} | {t['fallbacks']} | {t['section'] - t['section_reading']:.2f} s | "
               f"{t['outputs']:.2f} s | {t['voxels'] / passes:.0%} | {t['voxels'] / t['whole']:.1%} |")
     print("\npacking profile (mean over revolutions, 20 bins): change (rel. L2, max abs) against the first "
           "method, packing every frame; rev-to-rev spread = rel. L2 of packing_std")
@@ -194,11 +204,15 @@ def main(argv=None):
                     "(dumps only read; its analysis/ folder is rewritten).")
     ap.add_argument("--repeat", type=int, default=3, help="Calls per case; the best is printed.")
     ap.add_argument("--fractions", default="0.4,0.2,0.1", help="Voxel sizes as fractions of the mean radius.")
-    ap.add_argument("--methods", default="chords,voxels", help="Prism methods to time (chords, voxels).")
+    ap.add_argument("--methods", default=",".join(PACKING_METHODS),
+                    help=f"Ring packing methods to time ({', '.join(PACKING_METHODS)}).")
     ap.add_argument("--packing-every", default="1", help="Values of AnalysisOptions.packing_every to time.")
     args = ap.parse_args(argv)
     fractions = tuple(float(v) for v in args.fractions.split(","))
     methods = tuple(m.strip() for m in args.methods.split(","))
+    bad = [m for m in methods if m not in PACKING_METHODS]
+    if bad:
+        ap.error(f"unknown --methods {', '.join(bad)}: allowed {', '.join(PACKING_METHODS)}")
     every = tuple(int(v) for v in args.packing_every.split(","))
     if args.run is not None:
         rec = RunRecord.load(args.run)

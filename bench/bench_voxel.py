@@ -13,12 +13,15 @@ same voxel time over the cost of reading plus the ring, and the rms / max error 
 packing against a reference that integrates the exact union of the spheres' z-chords on a fine
 polar grid aligned with the bins. As a yardstick for "dominated by reading", the cost of parsing the
 same frame as a LIGGGHTS text dump (11 columns) with pandas is printed too. Every row is given for
-both prism methods of :mod:`drumlig.fields.voxel`: ``chords`` (the column path, the default of the
-ring) and ``voxels`` (3D voxels summed per column, the method before it), timed interleaved.
+the ring's three packing methods (``RingField(packing_method=...)``), timed interleaved: ``polar``
+(z-chords integrated across the ring along rays, :mod:`drumlig.fields.annulus`, the default),
+``chords`` (square columns, the column path of :mod:`drumlig.fields.voxel`) and ``voxels`` (3D
+voxels summed per column, the method before both).
 
-``--accuracy`` prints the accuracy tables of the module docstring instead: one sphere placed at
-random (general path, prism voxels, prism chords) and touching SC / FCC lattices in a box (both
-prism methods, 8 random shifts of the lattice against the voxels).
+``--accuracy`` prints the accuracy tables of the module docstrings instead: one sphere placed at
+random (general path, prism voxels, prism chords; and inside a sector of a ring, on its rays)
+and touching SC / FCC lattices in a box (both prism methods, 8 random shifts of the lattice
+against the voxels).
 
 Run: ``python bench/bench_voxel.py [--repeat N] [--accuracy]``.
 """
@@ -37,18 +40,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import drumlig.fields.ring as ring_module  # noqa: E402
-from drumlig.fields.ring import RingField  # noqa: E402
+from drumlig.fields.annulus import AnnulusLattice  # noqa: E402
+from drumlig.fields.ring import PACKING_METHODS, RingField  # noqa: E402
 from drumlig.fields.voxel import BoxBins, sphere_volume_in_bins  # noqa: E402
 
-METHODS = ("chords", "voxels")
+METHODS = ("chords", "voxels")  # the prism methods of drumlig.fields.voxel
 
 RD, RP, LENGTH, R_MEAN = 0.2, 0.02, 0.16, 0.004
 WIDTH = 2 * R_MEAN
 
 
-def make_bed(n: int | None, y_top: float, seed: int = 1):
-    """Jittered, randomly shifted FCC bed below ``y_top``; ``n`` spheres picked at random (None: all)."""
+def make_bed(n: int | None, y_top: float, seed: int = 1, jitter: float = 0.3e-3):
+    """Jittered, randomly shifted FCC bed below ``y_top``; ``n`` spheres picked at random (None: all).
+    The default jitter (+-0.3 mm) overlaps some pairs by up to 0.35 r, deeper than a DEM bed
+    (mean 0.005 r, at most 0.06 r in a paper-scale run): the ring's polar method then falls back
+    to the square columns."""
     rng = np.random.default_rng(seed)
     a = 2.1 * np.sqrt(2) * R_MEAN
     basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
@@ -58,7 +64,7 @@ def make_bed(n: int | None, y_top: float, seed: int = 1):
         np.meshgrid(np.arange(-m, m + 1), np.arange(-m, m + 1), np.arange(-1, nz), indexing="ij"), -1
     ).reshape(-1, 3) * a
     p = (g[:, None, :] + basis[None]).reshape(-1, 3) + rng.uniform(0, a, 3)
-    p += rng.uniform(-0.3e-3, 0.3e-3, p.shape)
+    p += rng.uniform(-jitter, jitter, p.shape)
     rho = np.hypot(p[:, 0], p[:, 1])
     ok = (
         (rho < RD - 1.1 * R_MEAN)
@@ -115,34 +121,14 @@ def reference_packing(p, rad, n_bins=20, nr=120, nt=120):
     return out / vol
 
 
-class ForceMethod:
-    """Context: the ring's voxel counter with its prism method forced."""
-
-    def __init__(self, method: str):
-        self.method = method
-        self.real = ring_module.voxel_counts_in_bins
-
-    def __call__(self, *args, **kwargs):
-        kwargs["prism_method"] = self.method
-        return self.real(*args, **kwargs)
-
-    def __enter__(self):
-        ring_module.voxel_counts_in_bins = self
-        return self
-
-    def __exit__(self, *exc):
-        ring_module.voxel_counts_in_bins = self.real
-
-
-def time_compute(rf: RingField, p, v, rad, repeat: int, method: str = "chords") -> float:
+def time_compute(rf: RingField, p, v, rad, repeat: int) -> float:
     """Best of ``repeat`` timings (s): the machine may be shared, the minimum is the cost."""
-    with ForceMethod(method):
-        rf.compute(p, v, rad)  # warm-up (and the pixel table of the chords path)
-        ts = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            rf.compute(p, v, rad)
-            ts.append(time.perf_counter() - t0)
+    rf.compute(p, v, rad)  # warm-up (and the lattice or pixel table the field keeps)
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        rf.compute(p, v, rad)
+        ts.append(time.perf_counter() - t0)
     return float(np.min(ts))
 
 
@@ -162,8 +148,8 @@ def time_text_read(p, v, rad, repeat: int) -> float:
     return float(np.min(ts))
 
 
-def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0.1)):
-    p, v, rad = make_bed(n, y_top)
+def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0.1), jitter: float = 0.3e-3):
+    p, v, rad = make_bed(n, y_top, jitter=jitter)
     ref = reference_packing(p, rad)
     scale = np.sqrt(2 * 9.81 * RD)
     base = RingField(RP, WIDTH, (0.0, LENGTH), speed_scale=scale, packing=False)
@@ -173,18 +159,19 @@ def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0
     print(f"\n## {label}: {len(p)} spheres, {n_ring} centres in the ring; "
           f"text-dump parse of the frame (pandas): {t_read * 1e3:.1f} ms")
     print("| voxel h | h / r | method | ms per frame | voxel ms | particles / s | voxel share of ring | "
-          "voxel share of read + ring | packing rms err | max err |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    print(f"| none | - | - | {t0 * 1e3:.2f} | 0 | {len(p) / t0:.3g} | 0 | 0 | - | - |")
+          "voxel share of read + ring | packing rms err | max err | fallen back |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| none | - | - | {t0 * 1e3:.2f} | 0 | {len(p) / t0:.3g} | 0 | 0 | - | - | - |")
     cases = [(f"{f * R_MEAN * 1e3:.2f} mm", f * R_MEAN) for f in fractions] + [("default", None)]
     for name, h in cases:
         times, fields = {}, {}
         for _ in range(2):  # interleave the methods
-            for method in METHODS:
-                rf = fields.setdefault(method, RingField(RP, WIDTH, (0.0, LENGTH), voxel_size=h, speed_scale=scale))
-                t = time_compute(rf, p, v, rad, max(1, repeat // 2), method)
+            for method in PACKING_METHODS:
+                rf = fields.setdefault(method, RingField(RP, WIDTH, (0.0, LENGTH), voxel_size=h, speed_scale=scale,
+                                                         packing_method=method))
+                t = time_compute(rf, p, v, rad, max(1, repeat // 2))
                 times[method] = min(times.get(method, np.inf), t)
-        for method in METHODS:
+        for method in PACKING_METHODS:
             rf, t = fields[method], times[method]
             hv = rf.params["voxel_size"]
             label_h = name if h is not None else f"default ({hv * 1e3:.2f} mm)"
@@ -192,7 +179,7 @@ def bench_scene(label: str, n, y_top: float, repeat: int, fractions=(0.4, 0.2, 0
             print(
                 f"| {label_h} | {hv / rad.mean():.2f} | {method} | {t * 1e3:.2f} | {max(t - t0, 0) * 1e3:.2f} | "
                 f"{len(p) / t:.3g} | {max(t - t0, 0) / t:.0%} | {max(t - t0, 0) / (t + t_read):.0%} | "
-                f"{np.sqrt(np.mean(err**2)):.1e} | {np.abs(err).max():.1e} |"
+                f"{np.sqrt(np.mean(err**2)):.1e} | {np.abs(err).max():.1e} | {'yes' if rf.packing_fallbacks else 'no'} |"
             )
 
 
@@ -221,6 +208,16 @@ def lattice(kind, n, shift, r=1.0):
     return _voxel_tests()._lattice(kind, n, shift, r)
 
 
+def polar_sphere_errors(f: float, n: int) -> np.ndarray:
+    """Relative volume errors of one sphere (r = 1) placed at random inside a sector (0..18 deg)
+    of a ring's rays at step ``f`` (inner radius 10, width 6: the sphere fits)."""
+    rng = np.random.default_rng(2)
+    lat = AnnulusLattice(10.0, 16.0, 20, (-5.0, 20.0), f)
+    rho, deg = rng.uniform(11.0, 15.0, n), rng.uniform(6.0, 12.0, n)
+    c = np.column_stack([rho * np.cos(np.radians(deg)), rho * np.sin(np.radians(deg)), rng.uniform(0, 10, n)])
+    return np.array([lat.solid_volume(p[None], [1.0]).sum() / SPHERE - 1 for p in c])
+
+
 def accuracy(fractions=(0.4, 0.2, 0.1, 0.05), n_spheres=400):
     rng = np.random.default_rng(1)
     centres = rng.uniform(0, 10, (n_spheres, 3))
@@ -236,6 +233,8 @@ def accuracy(fractions=(0.4, 0.2, 0.1, 0.05), n_spheres=400):
         for name, kw in paths.items():
             e = np.array([sphere_volume_in_bins(c[None], [1.0], _one_bin, 1, f, **kw)[0] / SPHERE - 1 for c in centres])
             print(f"| {f:.2f} | {name} | {np.sqrt(np.mean(e**2)):.1e} | {np.abs(e).max():.1e} | {e.mean():+.1e} |")
+        e = polar_sphere_errors(f, n_spheres)
+        print(f"| {f:.2f} | ring, polar | {np.sqrt(np.mean(e**2)):.1e} | {np.abs(e).max():.1e} | {e.mean():+.1e} |")
     print("\n## touching lattices in a box (prism bins), 8 random shifts: rms relative packing error")
     print("| h / r | " + " | ".join(f"{k}, {m}" for k in ("SC", "FCC") for m in METHODS) + " |")
     print("|---|---|---|---|---|")
@@ -266,6 +265,7 @@ def main(argv=None):
         return
     bench_scene("bed in the lower half (pipe half immersed)", 20000, 0.0, args.repeat)
     bench_scene("pipe buried (bed surface at y = +0.05 m)", None, 0.05, args.repeat)
+    bench_scene("pipe buried, DEM-like overlaps (jitter +-0.1 mm)", None, 0.05, args.repeat, jitter=0.1e-3)
 
 
 if __name__ == "__main__":

@@ -76,9 +76,9 @@ from . import __version__
 from .dump import FrameIndex, list_frames, read_frame
 from .errors import AnalysisError, ConfigError, DrumligError, DumpError, RunFolderError
 from .files import plain
-from .fields.ring import RingAverage, RingField, free_fall_speed
+from .fields.ring import PACKING_METHODS, RING_PACKING_METHOD, RingAverage, RingField, free_fall_speed
 from .fields.section import SectionField
-from .fields.voxel import DEFAULT_VOXEL_FRACTION, PRISM_METHOD
+from .fields.voxel import DEFAULT_VOXEL_FRACTION
 from .regime import RegimeCall, RegimeOptions, ZoneMetrics, ZoneOptions, classify, summary_record, zone_metrics
 from .workspace import RunRecord, find_runs
 
@@ -148,8 +148,11 @@ class AnalysisOptions:
         run's mean particle radius (0.8 mm for 4 mm beads).
     packing_every : int
         Voxel packing on every k-th ring frame of a revolution only (velocities use every
-        frame). At the default voxel size the packing costs about 0.9 ms per ring frame, 7 to 18 %
-        of an analysis (72 to 216 ring frames; ``bench/bench_analysis.py``, docs/analysis.md).
+        frame). Its cost per ring frame and share of an analysis: docs/analysis.md.
+    packing_method : str
+        How the ring's packing is computed, one of ``drumlig.fields.ring.PACKING_METHODS``:
+        ``polar`` (the default: z-chords integrated across the ring along rays), ``chords``
+        (z-chords on square columns) or ``voxels`` (3D voxels), all at ``voxel_size``.
     revolutions : int or None
         Most complete revolutions to average, the first ones after the skip (None: all).
     skip : float or None
@@ -171,6 +174,7 @@ class AnalysisOptions:
 
     voxel_size: float | None = None
     packing_every: int = PACKING_EVERY
+    packing_method: str = RING_PACKING_METHOD
     revolutions: int | None = None
     skip: float | None = None
     ring_width: float | None = None
@@ -184,6 +188,8 @@ class AnalysisOptions:
         _opt_positive(self.voxel_size, "voxel_size")
         if not (isinstance(self.packing_every, int) and self.packing_every >= 1):
             raise ConfigError(f"packing_every must be an integer >= 1, got {self.packing_every!r}")
+        if self.packing_method not in PACKING_METHODS:
+            raise ConfigError(f"packing_method must be one of {', '.join(PACKING_METHODS)}, got {self.packing_method!r}")
         _opt_positive(self.ring_width, "ring_width")
         _opt_positive(self.section_cell, "section_cell")
         r = self.revolutions
@@ -243,7 +249,7 @@ class AnalysisOptions:
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),
-            "packing_method": PRISM_METHOD,  # in the cache key
+            "packing_method": self.packing_method,
             "periodic_z": record.inputs["geometry"].get("ends") == "periodic",
             "revolutions": self.revolutions,
             "skip": float(skip),
@@ -520,6 +526,7 @@ class _RingPass(_FramePass):
             resolved["voxel_size"],
             speed_scale=free_fall_speed(float(record.inputs["geometry"]["drum_radius"])),
             periodic_z=tuple(d["z_range"]) if resolved["periodic_z"] else None,
+            packing_method=resolved["packing_method"],
         )
         self.average = RingAverage(field_, float(d["omega"]), plan.t_start, period=plan.period,
                                    packing_every=resolved.get("packing_every", 1))

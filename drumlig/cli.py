@@ -206,18 +206,21 @@ def _echo_study(root: Path, table) -> None:
 @click.option("--voxel", type=str, help="Voxel edge of the packing with its unit, e.g. 0.4mm (default 0.2 r_mean).")
 @click.option("--packing-every", type=click.IntRange(min=1), default=1, show_default=True,
               help="Voxel packing on every k-th ring frame only (the voxels are most of the cost).")
+@click.option("--packing-method", type=click.Choice(["polar", "chords", "voxels"]), default="polar", show_default=True,
+              help="Ring packing on rays per bin (exact across the ring), on square columns, or on 3D voxels.")
 @click.option("--revolutions", type=click.IntRange(min=1), help="Most revolutions to average (default: all complete ones).")
 @click.option("--skip", type=click.FloatRange(min=0), help="Transient revolutions to skip (default: the run's own).")
 @click.option("--jobs", type=click.IntRange(min=1), help="Runs analysed in parallel (default: the number of cores).")
 @click.option("--force", is_flag=True, help="Recompute even where cached results exist.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def analyse(path, voxel, packing_every, revolutions, skip, jobs, force, quiet) -> None:
+def analyse(path, voxel, packing_every, packing_method, revolutions, skip, jobs, force, quiet) -> None:
     """Analyse a run folder (ring profile, zones, regime) or every run in a folder of runs."""
     from .analysis import AnalysisOptions, analyse_run, analyse_runs
     from .workspace import SCENE_FILE
 
     options = AnalysisOptions(voxel_size=parse_length(voxel) if voxel is not None else None,
-                              packing_every=packing_every, revolutions=revolutions, skip=skip)
+                              packing_every=packing_every, packing_method=packing_method,
+                              revolutions=revolutions, skip=skip)
     root = Path(path)
     single = (root / SCENE_FILE).is_file()
     bar = _ProgressBar(quiet, "frame" if single else "run")

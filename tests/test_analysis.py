@@ -189,6 +189,16 @@ def test_cache_force_and_option_change(real, count_compute):
     assert json.loads((real / "analysis" / "options.json").read_text())["resolved"]["voxel_size"] == 0.0012
     assert analyse_run(real, AnalysisOptions(voxel_size=0.0012)).from_cache
 
+    # The ring packing's method is an option too: recorded, in the cache key, and within the
+    # voxel error of the default (same step, a real run's overlaps: no fallback).
+    square = analyse_run(real, AnalysisOptions(packing_method="chords"))
+    assert not square.from_cache and len(count_compute) == n + 3
+    assert json.loads((real / "analysis" / "options.json").read_text())["resolved"]["packing_method"] == "chords"
+    polar = analyse_run(real)
+    assert json.loads((real / "analysis" / "options.json").read_text())["resolved"]["packing_method"] == "polar"
+    diff = np.abs(square.profile["packing"].to_numpy() - polar.profile["packing"].to_numpy())
+    assert 0 < diff.max() < 0.01
+
 
 def test_a_crash_while_writing_keeps_the_previous_results(real, monkeypatch):
     analyse_run(real)
@@ -276,6 +286,7 @@ def test_a_still_bed_is_analysed_without_a_regime_call(tmp_path, mesh_cache, cou
         ({"n_bins": 2.5}, "n_bins"),
         ({"section_solid": "exact"}, "section_solid"),
         ({"end_band": float("nan")}, "end_band"),
+        ({"packing_method": "cubes"}, "packing_method must be one of polar, chords, voxels"),
     ],
 )
 def test_bad_options(kwargs, match):
@@ -342,6 +353,14 @@ def run_cli(capsys, *args) -> tuple[int, str, str]:
     return code, out, err
 
 
+def test_cli_packing_methods_are_the_rings():
+    from drumlig.cli import analyse
+    from drumlig.fields.ring import PACKING_METHODS, RING_PACKING_METHOD
+
+    opt = next(p for p in analyse.params if p.name == "packing_method")
+    assert tuple(opt.type.choices) == PACKING_METHODS and opt.default == RING_PACKING_METHOD
+
+
 def test_cli_on_a_run_and_on_a_folder(capsys, synthetic):
     code, out, err = run_cli(capsys, str(synthetic), "--quiet", "--voxel", "0.8mm")
     assert code == 0, err
@@ -360,6 +379,7 @@ def test_cli_on_a_run_and_on_a_folder(capsys, synthetic):
         (["{run}", "--voxel", "fast"], "expected a positive length with a unit"),
         (["{run}", "--voxel", "0mm"], "must be > 0"),
         (["{run}", "--revolutions", "0"], "revolutions"),
+        (["{run}", "--packing-method", "cubes"], "'cubes' is not one of 'polar', 'chords', 'voxels'"),
     ],
 )
 def test_cli_errors_are_one_line(capsys, tmp_path, synthetic, args, match):

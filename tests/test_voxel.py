@@ -337,6 +337,91 @@ def test_column_path_union_of_two_spheres_and_lens():
         assert v == pytest.approx(union, rel=1e-3)
 
 
+def _lens(ra, rb, d):
+    """Exact volume of the lens of two spheres of radii ``ra``, ``rb`` at distance ``d``."""
+    return math.pi * (ra + rb - d) ** 2 * (d * d + 2 * d * (ra + rb) - 3 * (ra - rb) ** 2) / (12 * d)
+
+
+def test_three_spheres_with_a_common_point_overlap_deeply():
+    """The bound behind the lens rule: three balls sharing a point have a pair overlapping by at
+    least (2 - sqrt 3) of its smaller radius. Probed where it is tight: the common point on all
+    three surfaces, the directions to the centres near 120 degrees apart in a plane; reached by
+    three equal spheres through one point, 120 degrees apart."""
+    rng = np.random.default_rng(31)
+    n = 20000
+    ang = np.deg2rad([0.0, 120.0, 240.0]) + rng.normal(0, 0.05, (n, 3))
+    tilt = rng.normal(0, 0.05, (n, 3))
+    u = np.stack([np.cos(ang) * np.cos(tilt), np.sin(ang) * np.cos(tilt), np.sin(tilt)], axis=2)
+    rad = rng.uniform(0.9, 1.1, (n, 3))
+    c = u * rad[:, :, None]  # the origin lies on all three surfaces
+    worst = np.zeros(n)
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        dist = np.linalg.norm(c[:, a] - c[:, b], axis=1)
+        worst = np.maximum(worst, (rad[:, a] + rad[:, b] - dist) / np.minimum(rad[:, a], rad[:, b]))
+    assert worst.min() >= vx._TRIPLE_FREE_OVERLAP - 1e-12
+    assert worst.min() < vx._TRIPLE_FREE_OVERLAP + 0.02  # the sample comes close to the bound
+    ang = np.deg2rad([90.0, 210.0, 330.0])
+    c = np.stack([np.cos(ang), np.sin(ang), np.zeros(3)], axis=1)
+    d = np.linalg.norm(c[0] - c[1])
+    assert 2 - d == pytest.approx(vx._TRIPLE_FREE_OVERLAP, rel=1e-12)
+
+
+def test_shallow_overlaps_take_off_the_exact_lens():
+    """At DEM overlaps (here 2 % and 8 % of a radius) no three spheres share a point: each pair's
+    lens is taken off whole, by its exact volume, so a chain of three counts as its spheres (each
+    on the column rule) less the two lenses, to round-off. (Merging the chords column by column
+    would see a lens thinner than a pixel only where a pixel centre falls in its shadow.)"""
+    r = 1.0
+    zr = (-5.0, 5.0)
+    for delta, axis in ((0.02, 0), (0.08, 2), (0.08, 1)):
+        d = 2 * r - delta
+        c = np.zeros((3, 3))
+        c[1, axis] = d
+        c[2, axis] = d + math.sqrt((1.9 * r - delta) ** 2 - 0.05**2)
+        c[2, (axis + 1) % 3] = 0.05
+        c += [0.0371, -0.113, 0.02]
+        rad = np.array([r, r, 0.9 * r])
+        h = 0.17
+        alone = [sphere_volume_in_bins(c[k : k + 1], rad[k : k + 1], one_bin, 1, h, prism_z_range=zr)[0] for k in range(3)]
+        d12 = np.linalg.norm(c[1] - c[2])
+        lenses = _lens(r, r, d) + _lens(r, 0.9 * r, d12)
+        v = sphere_volume_in_bins(c, rad, one_bin, 1, h, prism_z_range=zr)[0]
+        assert v == pytest.approx(sum(alone) - lenses, rel=1e-12)
+        assert lenses > 1e-6 * v  # there was something to take off
+
+
+def test_lens_cut_by_the_z_range_is_merged_column_by_column():
+    """A shallow lens that an end of the z range cuts cannot be taken off whole: it goes through
+    the exact per-column merge, beside a whole lens that is taken off by its volume."""
+    r = 1.0
+    c = np.array([[0.0, 0.0, 0.0], [1.9, 0.0, 0.0], [0.0, 0.0, 3.0], [0.0, 1.93, 3.0]]) + 0.0371
+    rad = np.full(4, r)
+    h = 0.15
+    zr = (0.0371, 10.0)  # through the centres of the first pair: its lens is cut in half
+    v = sphere_volume_in_bins(c, rad, one_bin, 1, h, prism_z_range=zr)[0]
+    first = _column_union_reference(c[:2], rad[:2], h, zr)
+    second = sum(_column_union_reference(c[k : k + 1], rad[k : k + 1], h, zr) for k in (2, 3)) - _lens(r, r, 1.93)
+    assert v == pytest.approx(first + second, rel=1e-12)
+
+
+def test_lens_columns_outside_every_chord_still_count(monkeypatch):
+    """Two spheres side by side whose lens' circle centre falls in a pixel through which no chord
+    passes (its centre lies outside both discs): the lens is still taken off, on the three ways to
+    the bins (dense window, pixel table, sparse keys)."""
+    c = np.array([[0.055, 1e-6, 0.0], [2.045, 1e-6, 0.0]])
+    rad = np.array([1.0, 1.0])
+    box = BoxBins([-3.0, -3.0, -3.0], [5.0, 3.0, 3.0], (1, 1, 1))
+    zr, h = (-3.0, 3.0), 0.3
+    alone = sum(voxel_counts_in_bins(c[k : k + 1], rad[:1], box, 1, h, prism_z_range=zr)[0] for k in range(2))
+    want = alone - _lens(1.0, 1.0, 1.99) / h**3
+    dense = voxel_counts_in_bins(c, rad, box, 1, h, prism_z_range=zr)[0]
+    cached = voxel_counts_in_bins(c, rad, box, 1, h, prism_z_range=zr, column_cache=vx.ColumnCache())[0]
+    monkeypatch.setattr(vx, "_WINDOW_LIMIT", 0)
+    sparse = voxel_counts_in_bins(c, rad, box, 1, h, prism_z_range=zr)[0]
+    for v in (dense, cached, sparse):
+        assert v == pytest.approx(want, rel=1e-12)
+
+
 def test_column_path_clips_chords_at_the_z_range():
     """A sphere cut by an end of the z range: its chords are clipped exactly, so only the (x, y)
     rule is left; the cap converges with h."""
@@ -482,7 +567,12 @@ def _polar_reference(p, rad, rp, w, zr, n_bins=20, nr=80, nt=80):
     return out / annular_sector_volume(rp, rp + w, 0, dth, zhi - zlo)
 
 
-def test_ring_packing_matches_exact_reference_on_a_dense_bed():
+@pytest.mark.parametrize(
+    "method, rms_bound, max_bound",
+    # measured rms / max: polar 8.5e-4 / 1.7e-3, chords 1.2e-3 / 3.3e-3, voxels 1.7e-3 / 3.9e-3
+    [("polar", 1.3e-3, 3e-3), ("chords", 2.5e-3, 6e-3), ("voxels", 2.5e-3, 6e-3)],
+)
+def test_ring_packing_matches_exact_reference_on_a_dense_bed(method, rms_bound, max_bound):
     rng = np.random.default_rng(4)
     rp, w, r = 0.02, 0.008, 0.004
     a = 2.1 * math.sqrt(2) * r
@@ -494,12 +584,13 @@ def test_ring_packing_matches_exact_reference_on_a_dense_bed():
     p = p[(rho > rp + r) & (rho < 0.05)]
     rad = r * rng.uniform(0.9, 1.1, len(p))
     zr = (0.003, 0.0431)  # ends cut spheres, not on voxel faces
-    ring = RingField(rp, w, zr, speed_scale=1.0).compute(p, np.zeros_like(p), rad)
+    ring = RingField(rp, w, zr, speed_scale=1.0, packing_method=method).compute(p, np.zeros_like(p), rad)
+    assert ring.packing_fallbacks == 0
     ref = _polar_reference(p, rad, rp, w, zr)
     assert np.all(ref > 0.05)  # the bed fills the whole ring
     err = ring.packing - ref
-    assert np.sqrt(np.mean(err**2)) < 2.5e-3  # measured 1.7e-3 (5.6e-3 without edge sharing)
-    assert np.max(np.abs(err)) < 6e-3  # measured 3.9e-3 (9.5e-3 without)
+    assert np.sqrt(np.mean(err**2)) < rms_bound  # chords: 5.6e-3 without edge sharing
+    assert np.max(np.abs(err)) < max_bound  # chords: 9.5e-3 without
     assert ring.params["voxel_size"] == pytest.approx(DEFAULT_VOXEL_FRACTION * rad.mean())
 
 

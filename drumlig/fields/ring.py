@@ -9,9 +9,10 @@ counter-clockwise from +x seen from +z; bin k of ``n_bins`` covers
 
 * Velocities: a particle belongs to the bin holding its centre.
 * Packing: the solid volume of every sphere overlapping the ring, cut at the pipe surface, the
-  outer radius, the angular edges and the z range, from the spheres' z-chords on the (x, y)
-  voxel lattice (:mod:`drumlig.fields.voxel`, column path), over the bin's geometric volume
-  ``(pi / 10) / 2 * ((Rp + w)^2 - Rp^2) * (zhi - zlo)``.
+  outer radius, the angular edges and the z range, from the spheres' z-chords integrated across
+  the ring along rays, a whole number per bin (:mod:`drumlig.fields.annulus`; the square
+  (x, y) columns of :mod:`drumlig.fields.voxel` for a frame whose beads overlap too deeply, and
+  on request), over the bin's geometric volume ``(pi / 10) / 2 * ((Rp + w)^2 - Rp^2) * (zhi - zlo)``.
 
 :class:`RingField` does one frame; :class:`RingAverage` averages frames over each drum revolution,
 then over revolutions (mean and spread).
@@ -26,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from drumlig.errors import AnalysisError, ConfigError, NotComputedError
+from drumlig.fields.annulus import AnnulusLattice
 from drumlig.fields.voxel import (
     DEFAULT_EDGE_SUBSAMPLES,
     DEFAULT_VOXEL_FRACTION,
@@ -36,7 +38,13 @@ from drumlig.fields.voxel import (
     voxel_counts_in_bins,
 )
 
-__all__ = ["RingField", "RingAverage", "free_fall_speed", "theta_degrees"]
+__all__ = ["PACKING_METHODS", "RING_PACKING_METHOD", "RingField", "RingAverage", "free_fall_speed", "theta_degrees"]
+
+#: How the ring's packing is computed: ``polar`` (z-chords integrated across the ring along rays
+#: at the voxel step of arc, the default), ``chords`` (square (x, y) columns, the bins' edge columns shared) or
+#: ``voxels`` (3D voxels summed per column), each at the voxel size.
+PACKING_METHODS = ("polar", "chords", "voxels")
+RING_PACKING_METHOD = "polar"
 
 # Angles within this fraction of a bin width below an edge are given to the bin above the edge,
 # so that a particle placed exactly on an edge (x = cos 18 deg, y = sin 18 deg) lands in the bin the
@@ -114,7 +122,12 @@ class RingField:
     packing : bool
         Compute the packing (needs radii). ``False`` skips the voxel work.
     voxel_origin : 3 floats
-        Anchor of the voxel lattice.
+        Anchor of the square voxel lattice (methods ``chords`` and ``voxels``).
+    packing_method : str
+        One of :data:`PACKING_METHODS` (default ``polar``). A ``polar`` frame in which a pair of
+        beads overlaps by 0.268 of its smaller radius or more is done by
+        ``chords``; ``packing_fallbacks`` counts such frames (in ``params`` too). Not seen in
+        drumlig's runs, whose bead-bead overlaps stay below 0.06 r.
     periodic_z : (zlo, zhi) or None
         The axial period of a periodic slab (m): spheres crossing one end are also counted,
         as images, at the other; without it a slab of 5 d reads about 3 % low.
@@ -137,6 +150,7 @@ class RingField:
         packing: bool = True,
         voxel_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
         periodic_z: tuple[float, float] | None = None,
+        packing_method: str = RING_PACKING_METHOD,
     ):
         self.pipe_radius = _positive(pipe_radius, "pipe_radius")
         self.ring_width = _positive(ring_width, "ring_width")
@@ -159,6 +173,11 @@ class RingField:
         self.periodic_z = None if periodic_z is None else tuple(float(v) for v in periodic_z)
         if self.periodic_z is not None and not (len(self.periodic_z) == 2 and self.periodic_z[1] > self.periodic_z[0]):
             raise ConfigError(f"periodic_z must be (zlo, zhi) with zlo < zhi, got {periodic_z!r}")
+        if packing_method not in PACKING_METHODS:
+            raise ConfigError(f"packing_method must be one of {', '.join(PACKING_METHODS)}, got {packing_method!r}")
+        self.packing_method = packing_method
+        self.packing_fallbacks = 0
+        self._annulus: tuple[tuple, AnnulusLattice] | None = None
         self._voxel_used: float | None = self.voxel_size
         self._res: dict[str, np.ndarray] | None = None
         self._column_cache: tuple[tuple, ColumnCache] | None = None
@@ -214,7 +233,8 @@ class RingField:
             "packing": self.with_packing,
             "voxel_origin": self.voxel_origin,
             "edge_subsamples": DEFAULT_EDGE_SUBSAMPLES if self.with_packing else None,
-            "packing_method": PRISM_METHOD if self.with_packing else None,
+            "packing_method": self.packing_method if self.with_packing else None,
+            "packing_fallback_frames": self.packing_fallbacks,  # polar frames done on square columns
             "periodic_z": self.periodic_z,
         }
 
@@ -310,23 +330,37 @@ class RingField:
                     & (ppos[:, 2] + prad > zlo)
                     & (ppos[:, 2] - prad < zhi)
                 )
-                cnt = voxel_counts_in_bins(
-                    ppos[reach_ok],
-                    prad[reach_ok],
-                    self.bin_of_point,
-                    nb,
-                    h,
-                    origin=self.voxel_origin,
-                    prism_z_range=self.length_range,
-                    column_cache=self._pixel_bins(),
-                )
-                solid = cnt * h**3
+                solid = self._solid_volume(ppos[reach_ok], prad[reach_ok], h)
             else:
                 solid = np.zeros(nb)
             res["solid_volume"] = solid
             res["packing"] = solid / self.bin_volume
         self._res = res
         return self
+
+    def _solid_volume(self, centres, radii, h: float) -> np.ndarray:
+        """Solid volume of the spheres in each bin, m^3, on a lattice of step ``h``."""
+        if self.packing_method == "polar":
+            key = (self.pipe_radius, self.r_outer, self.n_bins, self.length_range, h)
+            if self._annulus is None or self._annulus[0] != key:  # built once, kept between frames
+                self._annulus = (key, AnnulusLattice(*key))
+            solid = self._annulus[1].solid_volume(centres, radii)
+            if solid is not None:
+                return solid
+            self.packing_fallbacks += 1
+        method = "voxels" if self.packing_method == "voxels" else PRISM_METHOD
+        cnt = voxel_counts_in_bins(
+            centres,
+            radii,
+            self.bin_of_point,
+            self.n_bins,
+            h,
+            origin=self.voxel_origin,
+            prism_z_range=self.length_range,
+            prism_method=method,
+            column_cache=self._pixel_bins(),
+        )
+        return cnt * h**3
 
     def compute_frame(self, frame, radius_column: str = "radius") -> "RingField":
         """Convenience: :meth:`compute` from a dump frame (``xyz()``, ``velocity()``, columns)."""

@@ -4,7 +4,10 @@ The paper (section 2.2) measures the packing fraction of a bin by dividing space
 of voxels and counting the voxels that fall inside any sphere; this module does that without
 voxelising the whole drum. For bins that are prisms along the drum axis (the ring's sectors, the
 cross-section cells) it takes the limit of voxels infinitely thin along z, the *column path*:
-cheaper ((2r/h)^2 work per sphere instead of (2r/h)^3) and more accurate (below).
+cheaper ((2r/h)^2 work per sphere instead of (2r/h)^3) and more accurate (below). The ring
+itself now integrates the same z-chords across its width along rays, a whole number per sector
+(:mod:`drumlig.fields.annulus`), and comes here for a frame with deep overlaps or on request
+(``RingField(packing_method="chords" | "voxels")``); the tables below are those of this module.
 
 Method: the column path (prism bins, ``prism_z_range``; the default there)
 -------------------------------------------------------------------------
@@ -15,12 +18,19 @@ Method: the column path (prism bins, ``prism_z_range``; the default there)
   pixel extent. A column's solid length is the exact z-chord ``2 sqrt(r^2 - d^2)`` of the sphere
   through its axis (``d``: distance of the axis from the centre), clipped to ``[zlo, zhi]``: the
   spheres are cut exactly at the ends of the range, and only the (x, y) rule is left.
-* Overlapping spheres count once, exactly. Two spheres' chords through a column can overlap only
-  where the column crosses their lens, so for every overlapping pair (found by a sweep along z,
-  or a k-d tree when the set is compact) the pixels of the lens' shadow are visited and the
-  overlap of the two chords is taken off the column; in a column where several pairs overlap the
-  chords involved are merged exactly (sorted, union length). Each column then holds the exact
-  length of the union of the chords through its axis.
+* Overlapping spheres count once. The overlapping pairs are found by a sweep along z (or
+  a k-d tree when the set is compact). At DEM overlaps (every pair below 2 - sqrt(3) = 0.268 of
+  its smaller radius) no three spheres can share a point, so the union is the sum of the spheres
+  less the sum of the pair lenses: each lens inside the z range is taken off whole, by its exact
+  volume, from the column under the centre of its circle (a DEM lens is small: its circle's
+  radius is about sqrt(r * overlap), median 0.2 mm and at most 1 mm on 20 frames of a
+  paper-scale run, against 0.8 mm pixels). Lenses cut
+  by an end of the z range, and every lens of a set with a deeper overlap, are merged column by
+  column instead: two spheres' chords through a column overlap only where the column crosses
+  their lens, so the pixels of the lens' shadow are visited and the overlap of the two chords is
+  taken off the column; in a column where several pairs overlap the chords involved are merged
+  exactly (sorted, union length). The sum over the columns is then the volume of the union on
+  the column rule, with each whole lens booked in the column under its circle's centre.
 * Each column is given to the bins by ``bin_of_point`` (asked at ``z = (zlo + zhi) / 2``): whole
   to the bin of its four corners when they agree, shared among bins by ``8 x 8`` sub-points when
   it straddles a bin edge. The lattice and prism bins are fixed in space, so this pixel -> bin
@@ -141,6 +151,13 @@ _MAX_CUBE = 1 << 24
 _MAX_DISK = 1 << 22
 _WINDOW_LIMIT = 1 << 22
 _TABLE_LIMIT = 1 << 20
+# No three spheres share a point while every pair overlaps (r_i + r_j - |c_i - c_j|) by less than
+# 2 - sqrt(3) (0.268) of the smaller radius. Of the three directions from a common point p to the
+# centres, two are at most 120 degrees apart; those centres lie within r_i and r_j of p, so
+# |c_i - c_j|^2 <= r_i^2 + r_j^2 + r_i r_j, an overlap of at least (2 - sqrt 3) min(r_i, r_j) (the
+# least at r_i = r_j). The union is then the spheres less their pair lenses, exactly. DEM beds
+# overlap by about 1 % of a diameter.
+_TRIPLE_FREE_OVERLAP = 2.0 - math.sqrt(3.0)
 
 
 def default_voxel_size(radii, fraction: float = DEFAULT_VOXEL_FRACTION) -> float:
@@ -462,7 +479,7 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
                 lens.append(s.ravel()[nz])
 
     # 2. Overlapping spheres: remove the double-counted part of every column they share.
-    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, lo, hi, zl, zh, w_lo, ny)
+    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, lo, hi, zl, zh, w_lo, w_hi, ny)
 
     # 3. Columns to bins.
     if dense:
@@ -472,11 +489,12 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
             col -= np.bincount(ckeys, weights=corr, minlength=npix)
         if tab is not None:
             return tab.counts(col, n_bins)
-        upix = np.flatnonzero(col > 0)
+        upix = np.flatnonzero(col)  # a lens' column may be left below 0: its bins still lose it
         col = col[upix]
     else:
-        upix, inv = np.unique(np.concatenate(keys), return_inverse=True)
-        col = 2.0 * np.bincount(inv, weights=np.concatenate(lens), minlength=upix.size)
+        keys = np.concatenate(keys)
+        upix = np.unique(np.concatenate([keys, ckeys]))  # a lens' column may hold no chord centre
+        col = 2.0 * np.bincount(np.searchsorted(upix, keys), weights=np.concatenate(lens), minlength=upix.size)
         if ckeys.size:
             col -= np.bincount(np.searchsorted(upix, ckeys), weights=corr, minlength=upix.size)
     ix, iy = np.divmod(upix, ny)
@@ -489,35 +507,97 @@ def _touching_pairs(c, r) -> tuple[np.ndarray, np.ndarray]:
     reach = 2.0 * float(r.max())
     order = np.argsort(c[:, 2], kind="stable")
     zs = c[order, 2]
-    n_after = np.searchsorted(zs, zs + reach, side="right") - np.arange(1, zs.size + 1)
-    if int(n_after.sum()) <= 64 * zs.size:  # a sweep along z: cheap when the set is long in z
-        a = np.repeat(np.arange(zs.size), n_after)
-        b = np.arange(a.size) - np.repeat(np.cumsum(n_after) - n_after, n_after) + a + 1
-        xs, ys, rs = c[order, 0], c[order, 1], r[order]
-    else:
+    n = zs.size
+    n_after = np.searchsorted(zs, zs + reach, side="right") - np.arange(1, n + 1)
+    total = int(n_after.sum())
+    if total > 64 * n:  # compact: a k-d tree finds fewer candidates than a sweep along z
         from scipy.spatial import cKDTree
 
         pairs = cKDTree(c).query_pairs(reach, output_type="ndarray")
         a, b = pairs[:, 0], pairs[:, 1]
-        order, xs, ys, zs, rs = np.arange(len(r)), c[:, 0], c[:, 1], c[:, 2], r
-    ex, ey, ez, sr = xs[b] - xs[a], ys[b] - ys[a], zs[b] - zs[a], rs[a] + rs[b]
+        e = c[b] - c[a]
+        sr = r[a] + r[b]
+        hit = np.flatnonzero(np.einsum("ij,ij->i", e, e) < sr * sr)
+        return a[hit], b[hit]
+    # A sweep along z: sphere k (sorted) against the n_after[k] spheres after it within reach,
+    # the candidates listed sphere after sphere (the first side repeated, not gathered).
+    start = np.cumsum(n_after) - n_after
+    b = np.arange(total) + np.repeat(np.arange(1, n + 1) - start, n_after)
+    xs, ys, rs = c[order, 0], c[order, 1], r[order]
+    ex = xs[b] - np.repeat(xs, n_after)
+    ey = ys[b] - np.repeat(ys, n_after)
+    ez = zs[b] - np.repeat(zs, n_after)
+    sr = rs[b] + np.repeat(rs, n_after)
     hit = np.flatnonzero(ex * ex + ey * ey + ez * ez < sr * sr)
-    return order[a[hit]], order[b[hit]]
+    a = np.searchsorted(start, hit, side="right") - 1  # the sphere whose candidates hold the hit
+    return order[a], order[b[hit]]
 
 
-def _overlap_corrections(c, r, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny):
+def _overlapping_pairs(c, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Overlapping pairs ``(i, j)``, their centre distances and whether every overlap is below
+    ``_TRIPLE_FREE_OVERLAP`` of the pair's smaller radius (no three spheres then share a point)."""
+    if len(r) < 2:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0), True
+    i, j = _touching_pairs(c, r)
+    e = c[j] - c[i]
+    dist = np.sqrt(np.einsum("ij,ij->i", e, e))
+    shallow = bool(np.all(r[i] + r[j] - dist < _TRIPLE_FREE_OVERLAP * np.minimum(r[i], r[j])))
+    return i, j, dist, shallow
+
+
+def _overlap_corrections(c, r, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, w_hi, ny):
     """Per-column double counts of overlapping spheres: ``(column keys, length)``, voxel units
-    (``d_lo``, ``d_hi``: the spheres' disk pixel ranges).
+    (``d_lo``, ``d_hi``: the spheres' disk pixel ranges; ``w_lo``, ``w_hi``: the window).
 
-    Two spheres' chords through a column overlap only where the column crosses the lens the two
-    spheres share, so only the pixels of each overlapping pair's lens are visited. A column whose
-    chords overlap for one pair only loses that overlap; where several pairs overlap in one
-    column, the chords involved are merged exactly (sorted, union length).
+    When no three spheres can share a point (every overlap below ``_TRIPLE_FREE_OVERLAP`` of the
+    smaller radius), the union is the sum of the spheres less the sum of the pair lenses, exactly:
+    a lens that lies inside the z range is then taken off whole, by its exact volume, at the
+    column under the centre of its circle (:func:`_lens_volumes`). Otherwise, and for lenses cut
+    by an end of the z range, the chords are merged column by column (:func:`_lens_columns`).
     """
     empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
-    if len(r) < 2:
+    i, j, _, shallow = _overlapping_pairs(c, r)
+    if i.size == 0:
         return empty
-    i, j = _touching_pairs(c, r)
+    if not shallow:
+        return _lens_columns(i, j, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny)
+    ri, rj = np.sqrt(rr2[i]), np.sqrt(rr2[j])
+    dv = np.sqrt((x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 + (z[j] - z[i]) ** 2)
+    whole = (np.maximum(z[i] - ri, z[j] - rj) >= zl) & (np.minimum(z[i] + ri, z[j] + rj) <= zh)
+    k = np.flatnonzero(whole)
+    keys, vols = _lens_volumes(i[k], j[k], ri[k], rj[k], dv[k], x, y, w_lo, w_hi, ny)
+    if k.size == i.size:
+        return keys, vols
+    cut = np.flatnonzero(~whole)
+    ckeys, corr = _lens_columns(i[cut], j[cut], x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny)
+    return np.concatenate([keys, ckeys]), np.concatenate([vols, corr])
+
+
+def _lens_volumes(i, j, ri, rj, dv, x, y, w_lo, w_hi, ny):
+    """Exact volumes of the lenses of pairs ``(i, j)`` (radii ``ri``, ``rj``, centres ``dv`` apart,
+    ``|ri - rj| < dv < ri + rj``; voxel units) and the column key under the centre of each lens'
+    circle, kept inside the window. A lens is much smaller than a pixel at DEM overlaps (circle
+    radius about ``sqrt(r * overlap)``), so it is given to the bins of one column."""
+    vol = _lens_volume(ri, rj, dv)
+    f = (dv * dv + ri * ri - rj * rj) / (2.0 * dv * dv)  # centre i -> circle, as a share of dv
+    px = np.clip(np.floor(x[i] + f * (x[j] - x[i])).astype(np.int64), w_lo[0], w_hi[0])
+    py = np.clip(np.floor(y[i] + f * (y[j] - y[i])).astype(np.int64), w_lo[1], w_hi[1])
+    return (px - w_lo[0]) * ny + (py - w_lo[1]), vol
+
+
+def _lens_volume(ri, rj, d):
+    """Volume of the lens shared by spheres of radii ``ri``, ``rj`` whose centres are ``d`` apart,
+    ``|ri - rj| < d < ri + rj`` (any length unit, cubed)."""
+    s = ri + rj
+    return np.pi * (s - d) ** 2 * (d * d + 2.0 * d * s - 3.0 * (ri - rj) ** 2) / (12.0 * d)
+
+
+def _lens_columns(i, j, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny):
+    """Per-column overlaps of the chords of pairs ``(i, j)``, exact: only the pixels of each pair's
+    lens are visited. A column whose chords overlap for one pair only loses that overlap; where
+    several pairs overlap in one column, the chords involved are merged (sorted, union length)."""
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
     if i.size == 0:
         return empty
     # Bounding box of the lens' (x, y) shadow: inside both disks and, when the plane of the
@@ -564,7 +644,7 @@ def _overlap_corrections(c, r, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny):
     single = order[~multi]
     # Columns where several pairs overlap: exact union of the chords involved.
     mr = order[multi]
-    n_s = len(r)
+    n_s = len(x)
     comb = np.unique(np.concatenate([key[mr] * n_s + pi[mr], key[mr] * n_s + pj[mr]]))
     ck, cs = np.divmod(comb, n_s)
     cx, cy = np.divmod(ck, ny)
