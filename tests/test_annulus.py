@@ -189,6 +189,26 @@ def test_the_two_images_of_a_cut_lens_take_it_off_whole():
     assert alone.sum() == pytest.approx(2 * SPHERE * r**3, rel=8e-3)  # each sphere and its image
 
 
+def test_a_lens_near_an_end_but_inside_the_range_is_taken_off_whole():
+    """Only one sphere of the pair crosses the end, so only its image exists: the lens of that
+    image with the other sphere lies wholly inside the range (near its end) and goes whole."""
+    lat = rays()
+    r = R
+    b = np.array(at(RP + 0.5 * W, 45.0, 0.00401))
+    a_img = b + [0.0, 0.0, -(2 * r - 0.1 * r)]  # nearly vertical pair, its lens just above z = 0
+    v = lat.solid_volume(np.array([a_img, b]), [r, r])
+    alone = lat.solid_volume(a_img[None], [r]) + lat.solid_volume(b[None], [r])
+    np.testing.assert_allclose(v.sum(), alone.sum() - lens(r, r, 2 * r - 0.1 * r), rtol=1e-12)
+
+
+def test_spheres_that_reach_no_ray_give_zero():
+    lat = rays()
+    for c, r in (([0.1, 0.0, 0.025], R), ([0.005, 0.0, 0.025], R)):  # outside the ring, inside the pipe
+        np.testing.assert_array_equal(lat.solid_volume(np.array([c]), [r]), np.zeros(20))
+    coarse = AnnulusLattice(0.02, 0.028, 1, ZR, 0.2)  # one ray, at 180 degrees
+    np.testing.assert_array_equal(coarse.solid_volume(np.array([at(0.024, 3.0, 0.025)]), [0.001]), [0.0])
+
+
 def test_deep_overlap_is_refused_and_the_ring_falls_back_to_square_columns():
     c = np.array([at(RP + 0.5 * W, 9.0, 0.02), at(RP + 0.5 * W, 11.0, 0.022)])
     rad = np.array([R, R])

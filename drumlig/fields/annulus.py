@@ -11,16 +11,17 @@ volume of a sector needs no lattice across rho at all:
   (rho, z) plane, with ``m = rho_c cos(theta_b - theta_c)`` and ``R^2 = r^2 - rho_c^2 sin^2``.
   Its integral ``int chord(rho) rho d rho`` over ``[r_inner, r_outer]`` has a closed form
   (:func:`_half_disc_moment`), and with the chord clipped at the ends of the z range too. So the
-  cut at the pipe surface, at the outer edge and at the drum ends is exact; the only rule left is
-  the midpoint rule over the rays in theta, whose integrand has no square-root edge (it vanishes
-  linearly at a sphere's angular edge): a sphere tangent to the pipe carries no bias.
+  cut at the pipe surface, at the outer edge and at the drum ends is exact (to round-off); the
+  only rule left is the midpoint rule over the rays in theta, with an error falling as the step
+  squared and unbiased for spheres at random angles, a sphere tangent to the pipe included.
 * Overlapping spheres count once. While every pair overlaps by less than ``2 - sqrt(3)`` of its
   smaller radius no three spheres share a point (``drumlig.fields.voxel._TRIPLE_FREE_OVERLAP``),
   so the union is the spheres less their pair lenses, each lens taken off by its exact volume
   in the sector holding the centre of its circle (a lens centred outside the ring radially is
-  not the ring's). A lens cut by an end of the z range (a periodic slab's images) is taken off in
-  proportion to the part of its bounding ball's z-extent inside the range, so the two images of a
-  lens take it off whole between them. A set with a deeper overlap, or a sphere longer than the z
+  not the ring's; per sector and at the ring's edges this is right to within one lens). A lens
+  cut by an end of the z range (a periodic slab's images) is taken off in proportion to the part
+  of its z-extent (bounded by both spheres and by a ball around its circle) inside the range, so
+  the images of a lens take it off whole between them. A set with a deeper overlap, or a sphere longer than the z
   range, is refused (:meth:`AnnulusLattice.solid_volume` returns None) and goes to the square
   columns of :mod:`drumlig.fields.voxel`, which merge any number of chords exactly.
 
@@ -37,7 +38,7 @@ at steps of 0.4, 0.2, 0.1 r, against the square columns of the same step:
 * a dense synthetic bed in a 40 mm ring at 0.2 r: 8.5e-4 / 1.7e-3 (square columns 1.2e-3 /
   3.3e-3).
 
-Cost: one closed form per (sphere, ray) pair, about 12 rays per bead at 0.2 r, where the square
+Cost: one closed form per (sphere, ray) pair, about 11 rays per bead at 0.2 r, where the square
 columns visit some 120 pixels per bead; measured per frame in ``docs/analysis.md``.
 """
 
@@ -63,7 +64,9 @@ _GROUP_SPREAD = 2.0
 def _spread_groups(m: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
     """``idx`` split by extent ``m[idx]``, each group's largest at most ``_GROUP_SPREAD`` times its
     smallest (a batch is padded to its largest: fewer, larger NumPy calls against wasted rays)."""
-    if idx.size == 0 or m[idx].max() <= _GROUP_SPREAD * m[idx].min():
+    if idx.size == 0:
+        return []
+    if m[idx].max() <= _GROUP_SPREAD * m[idx].min():
         return [idx]
     order = idx[np.argsort(m[idx], kind="stable")]
     ms = m[order]
@@ -78,9 +81,10 @@ def _spread_groups(m: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
 def _half_disc_moment(u, rr, m):
     """Primitive in ``u`` of ``sqrt(R^2 - u^2) (u + m)`` (``rr`` = R^2 > 0, ``|u| <= R``):
     ``-(R^2 - u^2)^(3/2) / 3 + m (u sqrt(R^2 - u^2) + R^2 asin(u / R)) / 2``."""
-    q = np.maximum(rr - u * u, 0.0)
+    big = np.sqrt(rr)
+    q = np.maximum((big - u) * (big + u), 0.0)  # factored: exactly 0 at the chord's ends
     sq = np.sqrt(q)
-    ratio = np.clip(u / np.sqrt(rr), -1.0, 1.0)
+    ratio = np.clip(u / big, -1.0, 1.0)
     return -q * sq / 3.0 + 0.5 * m * (u * sq + rr * np.arcsin(ratio))
 
 
@@ -228,9 +232,14 @@ class AnnulusLattice:
         a2 = np.maximum(ri * ri - t * t, 0.0)
         cap = np.maximum(ri - t, rj - (dist - t))
         bound = np.sqrt(a2 + cap * cap)
+        # The lens' z-extent lies in both spheres' and in the bounding ball's: the share of it
+        # inside the range (the images of a lens in a periodic slab are translates: they add up
+        # to one lens).
         zlo, zhi = self.z_range
-        inside = np.clip(0.5 + (zhi - circle[:, 2]) / (2.0 * bound), 0.0, 1.0)
-        inside *= np.clip(0.5 + (circle[:, 2] - zlo) / (2.0 * bound), 0.0, 1.0)
+        lo = np.maximum(np.maximum(c[i, 2] - ri, c[j, 2] - rj), circle[:, 2] - bound)
+        hi = np.minimum(np.minimum(c[i, 2] + ri, c[j, 2] + rj), circle[:, 2] + bound)
+        span = np.maximum(hi - lo, 1e-300)
+        inside = np.clip((np.minimum(hi, zhi) - np.maximum(lo, zlo)) / span, 0.0, 1.0)
         rho = np.hypot(circle[:, 0], circle[:, 1])
         ring = (rho >= self.r_inner) & (rho < self.r_outer) & (inside > 0)
         theta = np.mod(np.arctan2(circle[ring, 1], circle[ring, 0]), 2.0 * np.pi)
