@@ -125,9 +125,10 @@ class RingField:
         Anchor of the square voxel lattice (methods ``chords`` and ``voxels``).
     packing_method : str
         One of :data:`PACKING_METHODS` (default ``polar``). A ``polar`` frame in which a pair of
-        beads overlaps by 0.268 of its smaller radius or more is done by
-        ``chords``; ``packing_fallbacks`` counts such frames (in ``params`` too). Not seen in
-        drumlig's runs, whose bead-bead overlaps stay below 0.06 r.
+        beads overlaps by 0.268 of its smaller radius or more, or a bead is longer than the z
+        range, is done by ``chords``; ``packing_fallbacks`` counts such frames (in ``params``
+        too). Not seen in drumlig's runs: their bead-bead overlaps reach 0.06 r (standard preset)
+        to 0.12 r (draft slabs at dt 0.2 t_c).
     periodic_z : (zlo, zhi) or None
         The axial period of a periodic slab (m): spheres crossing one end are also counted,
         as images, at the other; without it a slab of 5 d reads about 3 % low.
