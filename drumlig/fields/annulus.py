@@ -49,7 +49,7 @@ import math
 import numpy as np
 
 from drumlig.errors import AnalysisError, ConfigError
-from drumlig.fields.voxel import _lens_volume, _overlapping_pairs
+from drumlig.fields.voxel import _lens_geometry, _lens_volume, _overlapping_pairs
 
 __all__ = ["AnnulusLattice"]
 
@@ -224,24 +224,13 @@ class AnnulusLattice:
             return None
         if i.size == 0:
             return empty
-        ri, rj, e = r[i], r[j], c[j] - c[i]
-        # A shallow overlap puts the circle between the centres (0 < t < dist), so the lens lies
-        # within sqrt(a^2 + cap^2) of the circle's centre (a: circle radius, cap: taller cap).
-        t = (dist * dist + ri * ri - rj * rj) / (2.0 * dist)
-        circle = c[i] + (t / dist)[:, None] * e
-        a2 = np.maximum(ri * ri - t * t, 0.0)
-        cap = np.maximum(ri - t, rj - (dist - t))
-        bound = np.sqrt(a2 + cap * cap)
-        # The lens' z-extent lies in both spheres' and in the bounding ball's: the share of it
-        # inside the range (the images of a lens in a periodic slab are translates: they add up
-        # to one lens).
+        # A lens cut by an end: the share of its z-extent inside the range.
+        circle, lo, hi = _lens_geometry(c, r, i, j, dist)
         zlo, zhi = self.z_range
-        lo = np.maximum(np.maximum(c[i, 2] - ri, c[j, 2] - rj), circle[:, 2] - bound)
-        hi = np.minimum(np.minimum(c[i, 2] + ri, c[j, 2] + rj), circle[:, 2] + bound)
         span = np.maximum(hi - lo, 1e-300)
         inside = np.clip((np.minimum(hi, zhi) - np.maximum(lo, zlo)) / span, 0.0, 1.0)
         rho = np.hypot(circle[:, 0], circle[:, 1])
         ring = (rho >= self.r_inner) & (rho < self.r_outer) & (inside > 0)
         theta = np.mod(np.arctan2(circle[ring, 1], circle[ring, 0]), 2.0 * np.pi)
         sector = np.minimum((theta / self.d_theta).astype(np.int64), self.n_theta - 1) // self.per_sector
-        return sector, _lens_volume(ri[ring], rj[ring], dist[ring]) * inside[ring]
+        return sector, _lens_volume(r[i[ring]], r[j[ring]], dist[ring]) * inside[ring]

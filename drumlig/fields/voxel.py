@@ -155,8 +155,8 @@ _TABLE_LIMIT = 1 << 20
 # 2 - sqrt(3) (0.268) of the smaller radius. Of the three directions from a common point p to the
 # centres, two are at most 120 degrees apart; those centres lie within r_i and r_j of p, so
 # |c_i - c_j|^2 <= r_i^2 + r_j^2 + r_i r_j, an overlap of at least (2 - sqrt 3) min(r_i, r_j) (the
-# least at r_i = r_j). The union is then the spheres less their pair lenses, exactly. DEM beds
-# overlap by about 1 % of a diameter.
+# least at r_i = r_j). The union is then the spheres less their pair lenses, exactly. drumlig's
+# DEM beds overlap by 0.06 r to 0.12 r at most.
 _TRIPLE_FREE_OVERLAP = 2.0 - math.sqrt(3.0)
 
 
@@ -479,7 +479,7 @@ def _chord_counts(c, r, bin_of_point, n_bins, h, o, zr, s_sub, cache) -> np.ndar
                 lens.append(s.ravel()[nz])
 
     # 2. Overlapping spheres: remove the double-counted part of every column they share.
-    ckeys, corr = _overlap_corrections(c, r, x, y, z, rr2, lo, hi, zl, zh, w_lo, w_hi, ny)
+    ckeys, corr = _overlap_corrections(c, r, h, o, zr, x, y, z, rr2, lo, hi, w_lo, w_hi, ny)
 
     # 3. Columns to bins.
     if dense:
@@ -546,44 +546,56 @@ def _overlapping_pairs(c, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     return i, j, dist, shallow
 
 
-def _overlap_corrections(c, r, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, w_hi, ny):
+def _lens_geometry(c, r, i, j, dist):
+    """Where the lenses of shallow pairs ``(i, j)`` (centres ``dist`` apart, m) lie: the centre
+    of each lens' circle, shape (n, 3), and the z-extent ``[lo, hi]`` holding the lens.
+
+    A shallow overlap puts the circle between the centres, so the lens lies within
+    ``sqrt(a^2 + cap^2)`` of the circle's centre (``a``: the circle's radius, ``cap``: the taller
+    of its two caps), and within both spheres' z-extents. The extents of a lens' periodic images
+    are translates, so shares of them inside a range add up to one lens.
+    """
+    ri, rj = r[i], r[j]
+    t = (dist * dist + ri * ri - rj * rj) / (2.0 * dist)  # centre i -> plane of the circle
+    centre = c[i] + (t / dist)[:, None] * (c[j] - c[i])
+    cap = np.maximum(ri - t, rj - (dist - t))
+    bound = np.sqrt(np.maximum(ri * ri - t * t, 0.0) + cap * cap)
+    lo = np.maximum(np.maximum(c[i, 2] - ri, c[j, 2] - rj), centre[:, 2] - bound)
+    hi = np.minimum(np.minimum(c[i, 2] + ri, c[j, 2] + rj), centre[:, 2] + bound)
+    return centre, lo, hi
+
+
+def _overlap_corrections(c, r, h, o, zr, x, y, z, rr2, d_lo, d_hi, w_lo, w_hi, ny):
     """Per-column double counts of overlapping spheres: ``(column keys, length)``, voxel units
-    (``d_lo``, ``d_hi``: the spheres' disk pixel ranges; ``w_lo``, ``w_hi``: the window).
+    (``c``, ``r``, ``h``, ``o``, ``zr`` in m; ``x, y, z, rr2`` the centres and squared radii in
+    voxel units; ``d_lo``, ``d_hi``: the spheres' disk pixel ranges; ``w_lo``, ``w_hi``: the window).
 
     When no three spheres can share a point (every overlap below ``_TRIPLE_FREE_OVERLAP`` of the
     smaller radius), the union is the sum of the spheres less the sum of the pair lenses, exactly:
     a lens that lies inside the z range is then taken off whole, by its exact volume, at the
-    column under the centre of its circle (:func:`_lens_volumes`). Otherwise, and for lenses cut
-    by an end of the z range, the chords are merged column by column (:func:`_lens_columns`).
+    column under the centre of its circle. Otherwise, and for lenses cut by an end of the z
+    range, the chords are merged column by column (:func:`_lens_columns`).
     """
     empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
-    i, j, _, shallow = _overlapping_pairs(c, r)
+    zl, zh = (zr[0] - o[2]) / h, (zr[1] - o[2]) / h
+    i, j, dist, shallow = _overlapping_pairs(c, r)
     if i.size == 0:
         return empty
     if not shallow:
         return _lens_columns(i, j, x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny)
-    ri, rj = np.sqrt(rr2[i]), np.sqrt(rr2[j])
-    dv = np.sqrt((x[j] - x[i]) ** 2 + (y[j] - y[i]) ** 2 + (z[j] - z[i]) ** 2)
-    whole = (np.maximum(z[i] - ri, z[j] - rj) >= zl) & (np.minimum(z[i] + ri, z[j] + rj) <= zh)
+    centre, lo, hi = _lens_geometry(c, r, i, j, dist)
+    whole = (lo >= zr[0]) & (hi <= zr[1])
     k = np.flatnonzero(whole)
-    keys, vols = _lens_volumes(i[k], j[k], ri[k], rj[k], dv[k], x, y, w_lo, w_hi, ny)
+    # Each whole lens in the column under its circle's centre (kept inside the window).
+    px = np.clip(np.floor((centre[k, 0] - o[0]) / h).astype(np.int64), w_lo[0], w_hi[0])
+    py = np.clip(np.floor((centre[k, 1] - o[1]) / h).astype(np.int64), w_lo[1], w_hi[1])
+    keys = (px - w_lo[0]) * ny + (py - w_lo[1])
+    vols = _lens_volume(r[i[k]], r[j[k]], dist[k]) / h**3
     if k.size == i.size:
         return keys, vols
     cut = np.flatnonzero(~whole)
     ckeys, corr = _lens_columns(i[cut], j[cut], x, y, z, rr2, d_lo, d_hi, zl, zh, w_lo, ny)
     return np.concatenate([keys, ckeys]), np.concatenate([vols, corr])
-
-
-def _lens_volumes(i, j, ri, rj, dv, x, y, w_lo, w_hi, ny):
-    """Exact volumes of the lenses of pairs ``(i, j)`` (radii ``ri``, ``rj``, centres ``dv`` apart,
-    ``|ri - rj| < dv < ri + rj``; voxel units) and the column key under the centre of each lens'
-    circle, kept inside the window. A lens is much smaller than a pixel at DEM overlaps (circle
-    radius about ``sqrt(r * overlap)``), so it is given to the bins of one column."""
-    vol = _lens_volume(ri, rj, dv)
-    f = (dv * dv + ri * ri - rj * rj) / (2.0 * dv * dv)  # centre i -> circle, as a share of dv
-    px = np.clip(np.floor(x[i] + f * (x[j] - x[i])).astype(np.int64), w_lo[0], w_hi[0])
-    py = np.clip(np.floor(y[i] + f * (y[j] - y[i])).astype(np.int64), w_lo[1], w_hi[1])
-    return (px - w_lo[0]) * ny + (py - w_lo[1]), vol
 
 
 def _lens_volume(ri, rj, d):
