@@ -8,30 +8,32 @@ from pathlib import Path
 
 import pytest
 
-from drumlig.render.scene import Fill, Numerics, Output, small_scene
+from drumlig.render.scene import Output, small_scene
 from drumlig.render.folder import render_run
 
 HAVE_ENGINE = bool(shutil.which("liggghts") or shutil.which("lmp_liggghts"))
 needs_engine = pytest.mark.skipif(not HAVE_ENGINE, reason="LIGGGHTS not installed")
 
-#: The longest tests (engine runs of 1-5 minutes; `pytest --durations=40` of 2026-12-17), started
-#: first: with the suite spread over the cores (`-n auto`), a long test started last keeps one
-#: core busy while the others have finished. The rest keep their order.
+#: The longest tests (engine runs of 10 s to 2.5 minutes; `pytest --durations=40` of
+#: 2026-12-18), started first: with the suite spread over the cores (`-n auto`), a long test
+#: started last keeps one core busy while the others have finished. The rest keep their order.
 LONGEST_FIRST = (
-    "test_regime.py::test_tiny_scene_call_has_margins",
-    "test_engine_render.py::test_fill_is_measured_beside_the_pipe",
     "test_stability_corners.py::",
+    "test_regime.py::test_tiny_scene_call_has_margins",
+    "test_runner.py::test_engine_lead_small_scene_kill_and_resume",
     "test_engine_render.py::test_settled_bed_surface",
     "test_campaign.py::test_killed_campaign_resumes_to_done",
-    "test_runner.py::test_engine_lead_small_scene_kill_and_resume",
-    "test_engine_render.py::test_count_trim_keeps_the_count",
     "test_heat.py::",
-    "test_renewal.py::test_an_analysis_writes",
-    "test_analysis.py::test_whole_chain",
+    "test_analysis.py::test_study_of_several_runs",
+    "test_engine_render.py::test_count_trim_keeps_the_count",
+    "test_paper_study.py::test_figures_exist",
+    "test_stability.py::test_settling_check_on_the_small_run",
     "test_runner.py::test_engine_two_ranks",
     "test_integrity.py::test_real_run",
+    "test_renewal.py::test_an_analysis_writes",
+    "test_analysis.py::test_cache_force_and_option_change",
+    "test_analysis.py::test_whole_chain",
     "test_campaign.py::test_run_many",
-    "test_analysis.py::test_study_of_several_runs",
 )
 
 
@@ -79,6 +81,6 @@ def settle_only(beta: float, out: Path, cache: Path, mesh_dumps: bool = False, t
 
     ``trim="height"`` by default: the callers check that the still surface lands on h0, which
     only a height trim promises (a count trim keeps bed_packing x the bed volume)."""
-    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.02, transient_revolutions=0.0)
-    scene = small_scene(fill=Fill(beta=beta, trim=trim), numerics=numerics, output=Output(mesh_dumps=mesh_dumps))
+    scene = small_scene(output=Output(mesh_dumps=mesh_dumps)).updated(
+        fill={"beta": beta, "trim": trim}, numerics={"revolutions": 0.02})
     return render_run(scene, out, mesh_cache=cache)

@@ -132,7 +132,8 @@ def real(small_run, tmp_path_factory) -> Path:
 
 def test_whole_chain_on_the_small_run(real):
     frames = []
-    result = analyse_run(real, progress=lambda done, total: frames.append((done, total)))
+    # forced: the cache test may have analysed this run first (the order is the scheduler's)
+    result = analyse_run(real, force=True, progress=lambda done, total: frames.append((done, total)))
     out = real / "analysis"
     for name in ANALYSIS_FILES.values():
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name

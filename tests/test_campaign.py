@@ -21,17 +21,17 @@ from drumlig.run.campaign import run_many
 from drumlig.render.build import scene_from_options
 from drumlig.errors import ConfigError, RunFolderError
 from drumlig.run.state import read_status, run_state
-from drumlig.render.scene import CONFIGS, Fill, Numerics, Scene, small_scene
+from drumlig.render.scene import CONFIGS, Fill, Scene, small_scene
 from drumlig.render.record import RunRecord
 from drumlig.render.folder import render_run
 
 
 #: ~5-10 s runs: the small scene with a token rotation and a short settle.
-TINY = Numerics(mesh_size=0.008, settle_time=0.1, revolutions=0.05, transient_revolutions=0.0)
+TINY = {"settle_time": 0.1, "revolutions": 0.05}
 
 
 def tiny_scene(**fill) -> Scene:
-    return small_scene(numerics=TINY, fill=Fill(**fill) if fill else Fill(beta=0.5))
+    return small_scene().updated(numerics=TINY, fill=fill)
 
 
 # ============================================================================================
@@ -213,8 +213,7 @@ def test_cost_monotone_in_runs_and_work():
     assert est.n_runs == 4 and est.cpu_hours == pytest.approx(est.cpu_seconds / 3600)
     assert est.wall_seconds(2) == pytest.approx(est.cpu_seconds / 2)
     one = run_cost(small_scene())
-    longer = run_cost(small_scene(numerics=Numerics(mesh_size=0.008, settle_time=0.2, revolutions=2.0,
-                                                     transient_revolutions=0.0)))
+    longer = run_cost(small_scene().updated(numerics={"revolutions": 2.0}))
     assert longer.rotation_steps == pytest.approx(2 * one.rotation_steps, abs=2)
     assert longer.cpu_seconds > one.cpu_seconds
     # more beads (a fuller drum) cost more per step
@@ -222,11 +221,13 @@ def test_cost_monotone_in_runs_and_work():
 
 
 def test_cost_model_matches_the_measured_small_run():
-    # measured on this machine (drumlig.run.cost.MEASUREMENTS): 8.9 CPU s, 12 pours
-    c = run_cost(small_scene())
-    assert 5 < c.cpu_seconds < 15
-    f = estimate_fill(small_scene())
-    assert 8 <= f.stages <= 18
+    # measured on this machine (drumlig.run.cost.MEASUREMENTS): 8.9 CPU s, 14 pours, by the
+    # small scene of then (48 facets around a circle, overfill 2)
+    old = small_scene().updated(fill={"overfill": 2.0}, numerics={"mesh_size": 0.008, "min_segments": 48})
+    assert 5 < run_cost(old).cpu_seconds < 15
+    assert 8 <= estimate_fill(old).stages <= 18
+    # today's small scene (overfill 1) poured 8 times at both seeds of bench/small_scene.py
+    assert 5 <= estimate_fill(small_scene()).stages <= 11
     paper = run_cost(Scene())
     assert 15_000 < paper.n_particles < 30_000
     # ~3e6 particle-steps/s/core (docs/engine.md): rotation of a paper drum within 30 % of it
@@ -345,9 +346,7 @@ def test_killed_campaign_resumes_to_done(tiny_runs, tmp_path, mesh_cache):
     root.mkdir()
     shutil.copytree(tiny_runs / "a", root / "a")
     # b turns longer, so that the kill lands in its rotation, after a's end
-    render_run(small_scene(numerics=Numerics(mesh_size=0.008, settle_time=0.1, revolutions=1.0,
-                                             transient_revolutions=0.0)), root, name="b",
-               mesh_cache=mesh_cache)
+    render_run(small_scene().updated(numerics={"settle_time": 0.1}), root, name="b", mesh_cache=mesh_cache)
     proc = subprocess.Popen([sys.executable, "-m", "drumlig", "run", str(root), "--jobs", "1", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:

@@ -13,7 +13,9 @@ IDS_BEFORE = {"paper": "139b1a23130a", "small": "6eee801d3d84"}
 
 
 def test_the_binary_default_keeps_the_ids_of_earlier_scenes():
-    assert Scene().id == IDS_BEFORE["paper"] and small_scene().id == IDS_BEFORE["small"]
+    # the small scene of 0.2.0 (48 facets around a circle, overfill 2; cheaper since)
+    old_small = small_scene().updated(fill={"overfill": 2.0}, numerics={"mesh_size": 0.008, "min_segments": 48})
+    assert Scene().id == IDS_BEFORE["paper"] and old_small.id == IDS_BEFORE["small"]
     text = small_scene().replace(output=replace(small_scene().output, dump_format="text"))
     assert text.id != small_scene().id
 

@@ -58,10 +58,17 @@ def test_collision_matches_the_spring_dashpot_formulas(kind):
 
 
 def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
-    """The height trim (fill.trim = "height") puts the still surface on h0."""
+    """The height trim (fill.trim = "height") puts the still surface on h0.
+
+    At beta -0.5 the pipe pokes out of the target bed: beads resting on it stand above the
+    pour's target long before the bed does, and the pour must keep going (it once stopped
+    there: a 0.1 m C0 drum settled at -0.0145 m for h0 = +0.015 m). The top is measured
+    beside the pipe."""
     betas = (-0.5, 0.5, 1.5)
     # One of them also dumps the wall meshes (VTK for ParaView).
     runs = [settle_only(beta, tmp_path, mesh_cache, mesh_dumps=beta > 1) for beta in betas]
+    low = RunRecord.load(runs[0]).derived
+    assert low.pipe_radius + 0.9 * low.radius_mean > low.pour_top_target  # the case above
     with cf.ThreadPoolExecutor(2) as pool:
         results = list(pool.map(run_engine, runs))
     for beta, run, proc in zip(betas, runs, results):
@@ -79,35 +86,14 @@ def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
             assert walls[0].read_text().count("POLYDATA") == 1
 
 
-def test_fill_is_measured_beside_the_pipe(tmp_path, mesh_cache):
-    """A big pipe pokes out of the target bed: beads resting on it stand above h0 + 2 d long
-    before the bed does. The pour must keep going (it once stopped there, and a 0.1 m C0 drum
-    settled at -0.0145 m for h0 = +0.015 m)."""
-    from drumlig.render.scene import Fill, Geometry, Numerics, small_scene
-    from drumlig.render.folder import render_run
-
-    scene = small_scene(
-        geometry=Geometry(drum_radius=0.1, drum_length=0.08, config="C0", ratio=10 / 3),
-        fill=Fill(beta=0.5, trim="height"),  # the pour stop rule of a height trim
-        numerics=Numerics(mesh_size=0.01, settle_time=0.2, revolutions=0.01, transient_revolutions=0.0),
-    )
-    d = scene.derive()
-    assert d.pipe_radius + 0.9 * d.radius_mean > d.pour_top_target  # the case this test is about
-    run = render_run(scene, tmp_path, mesh_cache=mesh_cache)
-    proc = run_engine(run)
-    assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]
-    bed = frames(run, "dumps/settled_*.bin")[0]
-    surface = surface_height(bed["y"], bed["radius"], 0.1, d.pipe_radius, 0.08)
-    assert abs(surface - d.h0) < d.diameter_mean, (surface, d.h0)
-
-
 def test_the_fill_reports_each_pour_to_the_runner(small_run):
     """The deck prints one line per pour, which the runner's progress reads: the pours count up
     from 1, and the fill stopped because the bed reached its target or the pours ran out."""
     marks = [m for m in map(PourMark.parse, (small_run / "log.screen").read_text().splitlines()) if m]
     assert [m.pour for m in marks] == list(range(1, len(marks) + 1))
     last = marks[-1]
-    assert last.top > last.target or last.pour == last.max_pours
+    full = f"drumlig: pour {last.pour} found no room for a bead" in (small_run / "log.screen").read_text()
+    assert last.top > last.target or last.pour == last.max_pours or full
     assert all(m.top <= last.target for m in marks[:-1])
 
 
@@ -116,12 +102,11 @@ def test_count_trim_keeps_the_count_whatever_the_pour(tmp_path, mesh_cache):
     pour of 0.25 and of 0.12 by volume (a height trim's count follows the pour, and its stop
     rule was fooled by beads in flight at 0.10: docs/deck.md, "Fill")."""
     from drumlig.render.folder import render_run
-    from drumlig.render.scene import Fill, Numerics, small_scene
+    from drumlig.render.scene import small_scene
 
-    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.02, transient_revolutions=0.0)
     counts = []
-    for name, fill in (("dense", Fill(beta=0.5, trim="count")), ("sparse", Fill(beta=0.5, trim="count", insert_fraction=0.12))):
-        scene = small_scene(fill=fill, numerics=numerics)
+    for name, fill in (("dense", {"trim": "count"}), ("sparse", {"trim": "count", "insert_fraction": 0.12})):
+        scene = small_scene().updated(fill=fill, numerics={"revolutions": 0.02})
         run = render_run(scene, tmp_path / name, mesh_cache=mesh_cache)
         proc = run_engine(run)  # one after the other: one engine at a time
         assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]

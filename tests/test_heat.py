@@ -22,7 +22,7 @@ from drumlig.errors import ConfigError
 from drumlig.render.folder import deck_identity, deck_texts, render_run
 from drumlig.render.heat import HEAT_COLUMNS, Heat, overlap_ratio
 from drumlig.render.record import RunRecord
-from drumlig.render.scene import Geometry, Motion, Numerics, Output, Scene, small_scene
+from drumlig.render.scene import Geometry, Motion, Output, Scene, small_scene
 
 # ---------------------------------------------------------------------------------------
 # Scene and decks (no engine)
@@ -30,10 +30,13 @@ from drumlig.render.scene import Geometry, Motion, Numerics, Output, Scene, smal
 
 
 def test_a_scene_without_heat_keeps_its_id_and_its_deck_id():
-    # The ids of drumlig before [heat] existed (measured on the previous commit).
+    # The ids of drumlig before [heat] existed (measured on the commit before it); the small
+    # scene has changed since (24 facets around a circle, overfill 1), so its old self is pinned.
     assert Scene().id == "139b1a23130a"
-    assert small_scene().id == "6eee801d3d84"
-    assert deck_identity(Scene()).id == "666a019a73fe"
+    old_small = small_scene().updated(fill={"overfill": 2.0}, numerics={"mesh_size": 0.008, "min_segments": 48})
+    assert old_small.id == "6eee801d3d84"
+    # the deck since a pour that finds no room ends the fill (heat changed nothing in it)
+    assert deck_identity(Scene()).id == "3d2d211461ee"
     assert "heat" not in Scene().to_dict()
     fresh, resume = deck_texts(small_scene())
     assert "heat" not in fresh.lower() and "Temp" not in fresh and "heat" not in resume.lower()
@@ -196,11 +199,14 @@ FAST_HEAT = Heat(bead_heat_capacity=1e-3, pipe_temperature=393.15)
 @pytest.fixture(scope="module")
 def still_bed(tmp_path_factory, mesh_cache) -> Path:
     """The small scene with heat, turning so slowly (Fr 1e-4, 0.02 revolution: 0.9 s) that it stays still."""
-    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.02, transient_revolutions=0.0)
     # restarts 100 a revolution: one at step 5550, half way, for the resume check
     output = Output(full_dumps_per_revolution=200, ring_dumps_per_revolution=400, thermo_per_revolution=5000,
                     restarts_per_revolution=100)
-    scene = small_scene(numerics=numerics, output=output, motion=Motion(froude=1e-4), heat=FAST_HEAT)
+    # The walls of a real run (48 facets around a circle): on the small scene's 24 the still
+    # bed's heat rate at a dump differed by up to 7 % from the log rows 111 steps either side
+    # (contacts on the coarser pipe settle in steps), more than the per-frame check allows.
+    numerics = {"revolutions": 0.02, "mesh_size": 0.008, "min_segments": 48}
+    scene = small_scene(output=output, motion=Motion(froude=1e-4), heat=FAST_HEAT).updated(numerics=numerics)
     run = render_run(scene, tmp_path_factory.mktemp("heat"), mesh_cache=mesh_cache)
     proc = run_engine(run, timeout=300)
     assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]

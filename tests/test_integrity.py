@@ -193,11 +193,9 @@ def restart_bytes(n_values: int = 60, header: int = 300) -> bytes:
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory, mesh_cache) -> Path:
     from drumlig.render.folder import render_run
-    from drumlig.render.scene import Numerics, Output, small_scene
+    from drumlig.render.scene import Output, small_scene
 
-    scene = small_scene(numerics=Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.3,
-                                          transient_revolutions=0.0),
-                        output=Output(restarts_per_revolution=10))
+    scene = small_scene(output=Output(restarts_per_revolution=10)).updated(numerics={"revolutions": 0.3})
     return render_run(scene, tmp_path_factory.mktemp("rendered"), mesh_cache=mesh_cache)
 
 

@@ -541,14 +541,14 @@ def test_regime_module_imports_neither_matplotlib_nor_meshio():
 def test_tiny_scene_call_has_margins_and_a_second_seed_agrees_where_certain(tmp_path_factory, mesh_cache):
     """The small scene (Rd 5 cm, ~200 beads) for two revolutions at two seeds, run by LIGGGHTS."""
     from drumlig.analyse.per_run import analyse_run
-    from drumlig.render.scene import Numerics, small_scene
+    from drumlig.render.scene import small_scene
     from drumlig.render.folder import render_run
 
     out = tmp_path_factory.mktemp("seeds")
     calls = []
     for seed in (10007, 20011):
-        numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=2.0, transient_revolutions=0.0, seed=seed)
-        run = render_run(small_scene(numerics=numerics), out, name=f"seed{seed}", mesh_cache=mesh_cache)
+        scene = small_scene().updated(numerics={"revolutions": 2.0, "seed": seed})
+        run = render_run(scene, out, name=f"seed{seed}", mesh_cache=mesh_cache)
         proc = run_engine(run)
         assert proc.returncode == 0, (run / "log.screen").read_text()[-2000:]
         call = analyse_run(run).regime

@@ -1030,11 +1030,10 @@ def test_engine_lead_small_scene_kill_and_resume(tmp_path):
     overlap criterion (1 % of d) can pass: with the paper's soft walls it cannot (4.4 % at the
     drum in the small scene)."""
     workspace = pytest.importorskip("drumlig.render.folder")
-    from drumlig.render.scene import Numerics, small_scene
+    from drumlig.render.scene import small_scene
 
-    numerics = Numerics(mesh_size=0.008, settle_time=0.2, revolutions=0.6, transient_revolutions=0.0,
-                        stiffness_scale=12.0)
-    run_dir = workspace.render_run(small_scene(numerics=numerics), tmp_path / "runs", mesh_cache=tmp_path / "meshes")
+    scene = small_scene().updated(numerics={"revolutions": 0.6, "stiffness_scale": 12.0})
+    run_dir = workspace.render_run(scene, tmp_path / "runs", mesh_cache=tmp_path / "meshes")
     info = info_mod.load_run_info(run_dir)
     proc = subprocess.Popen(_runner_script(run_dir, None), cwd=Path(__file__).resolve().parents[1])
     pid = _engine_pid_when(run_dir, min_step=info.restart_every + 2 * info.thermo_every)

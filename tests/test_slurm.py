@@ -18,19 +18,18 @@ import pytest
 from drumlig.run import queue
 from drumlig.errors import ConfigError, EngineError, RunFolderError
 from drumlig.run.state import run_state, write_status
-from drumlig.render.scene import Numerics, small_scene
+from drumlig.render.scene import small_scene
 from drumlig.run.slurm import SlurmOptions, prepare, render_sbatch, submit
 from drumlig.run.queue import read_slurm_record, slurm_job_state, slurm_state
 from drumlig.render.folder import render_run
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = Numerics(mesh_size=0.008, settle_time=0.1, revolutions=0.05, transient_revolutions=0.0)
+TINY = {"settle_time": 0.1, "revolutions": 0.05}
 
 
 def render_tiny(out: Path, mesh_cache: Path, names=("r0", "r1")) -> list[Path]:
-    from drumlig.render.scene import Fill
-
-    return [render_run(small_scene(numerics=TINY, fill=Fill(beta=0.5 - 0.5 * i)), out, name=n, mesh_cache=mesh_cache)
+    return [render_run(small_scene().updated(numerics=TINY, fill={"beta": 0.5 - 0.5 * i}), out, name=n,
+                       mesh_cache=mesh_cache)
             for i, n in enumerate(names)]
 
 

@@ -17,28 +17,31 @@ import concurrent.futures as cf
 import pytest
 
 from drumlig.run.local import LocalRunner
-from drumlig.render.scene import DT_FRACTION_LIMIT, Fill, Geometry, Motion, Numerics, small_scene
+from drumlig.render.scene import DT_FRACTION_LIMIT, Geometry, Motion, small_scene
 from drumlig.run.stability import stability_report
 from drumlig.render.folder import render_run
 
 pytestmark = pytest.mark.engine
 
-#: (name, drum radius m, configuration, Froude number, beta); Rd 0.1 m for C3 keeps its pipe
-#: (6.7 mm) wider than a bead's radius
+#: (name, drum radius m, configuration, Froude number, beta, revolutions); Rd 0.1 m for C3 keeps
+#: its pipe (6.7 mm) wider than a bead's radius; the slow corner's revolution is 4 times as long
+#: as a fast one's, so it turns two (one skipped as transient) where those turn three
 CORNERS = [
-    ("C0_slow_low", 0.05, "C0", 0.0224, -1.0),
-    ("C0_fast_high", 0.05, "C0", 0.357, 2.0),
-    ("C3_fast_high", 0.1, "C3", 0.357, 2.0),
+    ("C0_slow_low", 0.05, "C0", 0.0224, -1.0, 2.0),
+    ("C0_fast_high", 0.05, "C0", 0.357, 2.0, 3.0),
+    ("C3_fast_high", 0.1, "C3", 0.357, 2.0, 3.0),
 ]
 
 
-def corner_scene(radius: float, cfg: str, froude: float, beta: float):
-    return small_scene(
-        geometry=Geometry.from_config(cfg, drum_radius=radius, drum_length=0.024),
-        motion=Motion(froude=froude), fill=Fill(beta=beta),
-        numerics=Numerics(dt_fraction=DT_FRACTION_LIMIT, mesh_size=0.008, settle_time=0.2,
-                          revolutions=3.0, transient_revolutions=1.0),
-    )
+def corner_scene(radius: float, cfg: str, froude: float, beta: float, revolutions: float):
+    scene = small_scene(geometry=Geometry.from_config(cfg, drum_radius=radius, drum_length=0.024),
+                        motion=Motion(froude=froude))
+    # the walls of a real run (48 facets around a circle), not the small scene's cheaper 24:
+    # the largest time step is admitted for those (at 24 a bead once sank 14 % of a diameter
+    # into the pipe of C0_fast_high)
+    numerics = {"dt_fraction": DT_FRACTION_LIMIT, "mesh_size": 0.008, "min_segments": 48,
+                "revolutions": revolutions, "transient_revolutions": 1.0}
+    return scene.updated(fill={"beta": beta}, numerics=numerics)
 
 
 @pytest.fixture(scope="module")
@@ -67,4 +70,5 @@ def test_corner_is_stable_at_the_largest_admitted_time_step(corner_reports, name
     assert max(ov[k] for k in ("pair_max_fraction", "drum_max_fraction", "pipe_max_fraction")) < 0.1
     assert ke["last_max_over_rigid"] < 10
     means = [rev["mean"] / ke["rigid_rotation_ke"] for rev in ke["per_revolution"]]
-    assert len(means) == 3 and all(0.5 < m < 2 for m in means), means
+    revolutions = next(c[-1] for c in CORNERS if c[0] == name)
+    assert len(means) == revolutions and all(0.5 < m < 2 for m in means), means

@@ -264,6 +264,19 @@ class Scene:
         """A copy with whole sections replaced."""
         return replace(self, **sections)
 
+    def updated(self, **fields: Mapping[str, Any]) -> "Scene":
+        """A copy with some fields of some sections replaced, the rest of each section kept.
+
+        ``scene.updated(numerics={"revolutions": 2.0}, fill={"beta": -0.5})``.
+        """
+        sections = {}
+        for name, values in fields.items():
+            section = getattr(self, name, None)
+            if not dataclasses.is_dataclass(section):
+                raise ConfigError(f"scene section {name!r}: not a section with fields of its own")
+            sections[name] = replace(section, **values)
+        return replace(self, **sections)
+
     # -- checks and derived numbers ---------------------------------------------------------
     def validate(self, force: bool = False) -> None:
         """Raise :class:`ConfigError` naming the first bad value and the allowed range."""
@@ -391,12 +404,19 @@ def environment_versions() -> dict[str, str]:
 def small_scene(**overrides: Any) -> Scene:
     """A few-hundred-particle scene that runs in seconds: Rd 5 cm, three diameters long.
 
-    The demo and the engine tests use it; ``overrides`` replace whole sections.
+    The demo and the engine tests use it; ``overrides`` replace whole sections (and
+    :meth:`Scene.updated` single fields). Two choices keep it cheap, both measured on it
+    (``bench/small_scene.py``, docs/engine.md): the walls have 24 facets around each circle
+    (the default 48 made 3.1 x the triangles and a rotation step about 1.4 x dearer; the
+    facets sag 0.1 bead radius), and the pour stops one diameter above h0 instead of two (the
+    last pours of a 12-diameter drum add three to eight beads each: 8 or 9 pours instead of
+    14 to 21, the bed's count within 6 beads).
     """
     base = Scene(
         geometry=Geometry(drum_radius=0.05, drum_length=0.024, config="C0", ratio=CONFIGS["C0"]),
         motion=Motion(froude=0.134),
-        fill=Fill(beta=0.5),
-        numerics=Numerics(mesh_size=0.008, settle_time=0.2, revolutions=1.0, transient_revolutions=0.0),
+        fill=Fill(beta=0.5, overfill=1.0),
+        numerics=Numerics(mesh_size=0.016, min_segments=24, settle_time=0.2, revolutions=1.0,
+                          transient_revolutions=0.0),
     )
     return base.replace(**overrides)

@@ -121,7 +121,7 @@ def estimate_fill(scene: Scene, derived: Any = None) -> FillEstimate:
     addition can place there when the region is only a few layers thick (as in the small
     scene) -- and the poured beads settle at ``packing_guess``.  Pours stop when the bed's
     top passes ``pour_top_target``, the next pour region would lie above the fill ceiling,
-    or ``max_pours`` were poured (the deck's three exits).  ``derived``: ``scene.derive()``
+    a pour found no room for a bead, or ``max_pours`` were poured (the deck's four exits).  ``derived``: ``scene.derive()``
     if the caller has it."""
     d = derived if derived is not None else scene.derive()
     g, p, f = scene.geometry, scene.particles, scene.fill
