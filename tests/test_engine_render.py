@@ -80,6 +80,10 @@ def test_settled_bed_surface_is_within_one_diameter_of_h0(tmp_path, mesh_cache):
                                  record.derived.pipe_radius, geometry["drum_length"])
         h0 = record.derived.h0
         assert abs(surface - h0) < record.derived.diameter_mean, (beta, surface, h0)
+        if beta > 1:  # the space above the bed ran out before the target: the pour said so and stopped
+            marks = [m for m in map(PourMark.parse, (run / "log.screen").read_text().splitlines()) if m]
+            assert marks[-1].top < marks[-1].target and marks[-1].pour < marks[-1].max_pours, marks[-1]
+            assert f"pour {marks[-1].pour} found no room for a bead" in (run / "log.screen").read_text()
         walls = sorted(run.glob("dumps/walls_*.vtk"))
         assert bool(walls) == (beta > 1)
         if walls:

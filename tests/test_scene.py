@@ -72,6 +72,18 @@ def test_id_is_stable_and_follows_inputs():
     assert Scene().name == "C2_fr0.134_b0.50"
 
 
+def test_updated_replaces_single_fields_and_keeps_the_rest_of_each_section():
+    base = small_scene()
+    s = base.updated(numerics={"revolutions": 2.0}, fill={"beta": -0.5})
+    assert s.numerics.revolutions == 2.0 and s.fill.beta == -0.5
+    assert s.numerics.min_segments == base.numerics.min_segments == 24 and s.fill.overfill == base.fill.overfill == 1.0
+    assert s.geometry == base.geometry and s.id != base.id and base.numerics.revolutions == 1.0
+    with pytest.raises(ConfigError, match="'name'"):
+        base.updated(name={"x": 1})
+    with pytest.raises(ConfigError, match=r"\[fill\] has no field 'no_such_field'; its fields: beta, "):
+        base.updated(fill={"no_such_field": 1})
+
+
 def test_toml_round_trip(tmp_path):
     s = small_scene(fill=Fill(beta=-0.5))
     import tomli_w

@@ -264,16 +264,20 @@ class Scene:
         """A copy with whole sections replaced."""
         return replace(self, **sections)
 
-    def updated(self, **fields: Mapping[str, Any]) -> "Scene":
+    def updated(self, **changes: Mapping[str, Any]) -> "Scene":
         """A copy with some fields of some sections replaced, the rest of each section kept.
 
         ``scene.updated(numerics={"revolutions": 2.0}, fill={"beta": -0.5})``.
         """
         sections = {}
-        for name, values in fields.items():
+        for name, values in changes.items():
             section = getattr(self, name, None)
             if not dataclasses.is_dataclass(section):
                 raise ConfigError(f"scene section {name!r}: not a section with fields of its own")
+            known = [f.name for f in fields(section)]
+            unknown = sorted(set(values) - set(known))
+            if unknown:
+                raise ConfigError(f"[{name}] has no field {unknown[0]!r}; its fields: {', '.join(known)}")
             sections[name] = replace(section, **values)
         return replace(self, **sections)
 
