@@ -427,7 +427,7 @@ def _echo_run_result(result) -> None:
 @click.option("--np", "np_", default=1, show_default=True, type=click.IntRange(min=1), help="MPI ranks.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def demo(out, np_, quiet) -> None:
-    """Render, run and analyse the small scene (Rd 5 cm, ~200 beads, two revolutions) in OUT/demo."""
+    """Render, run and analyse the small scene (Rd 5 cm, ~200 beads, three revolutions, the first skipped as the spin-up) in OUT/demo."""
     from drumlig.demo import expected_warnings, run_demo
     from drumlig.run.state import read_status
 

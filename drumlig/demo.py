@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -16,8 +15,12 @@ from drumlig.run.local import LocalRunner, ProgressCallback
 from drumlig.run.state import run_state
 
 DEMO_NAME = "demo"
-#: Revolutions the demo turns (one more than the small scene, for a spread between revolutions).
-DEMO_REVOLUTIONS = 2.0
+#: Revolutions the demo turns, and how many of them the analysis and the stability check skip:
+#: the first is the bed's spin-up from rest (its kinetic energy 10-17 % below the next one's at
+#: three seeds), the other two give the regime call a spread between revolutions. With two and
+#: none skipped, the check compared the spin-up with the second and warned at two seeds of three.
+DEMO_REVOLUTIONS = 3.0
+DEMO_TRANSIENT_REVOLUTIONS = 1.0
 
 #: The stability warnings the demo is known to give, and why (one line each, for the CLI).
 #: The paper's materials are soft on purpose (E = 1e6 Pa beads, 1e5 Pa walls, for a long time
@@ -31,10 +34,10 @@ EXPECTED_WARNINGS = {
 
 
 def demo_scene():
-    """The small scene turned for two revolutions: the fill is most of its cost, and a second
-    revolution gives the regime call a revolution-to-revolution spread, hence margins."""
-    base = small_scene()
-    return base.replace(numerics=replace(base.numerics, revolutions=DEMO_REVOLUTIONS))
+    """The small scene turned for three revolutions, the first skipped as the spin-up: two
+    analysed revolutions give the regime call a revolution-to-revolution spread, hence margins."""
+    return small_scene().updated(numerics={"revolutions": DEMO_REVOLUTIONS,
+                                           "transient_revolutions": DEMO_TRANSIENT_REVOLUTIONS})
 
 
 def expected_warnings(warnings: list[str]) -> tuple[list[str], dict[str, str]]:
