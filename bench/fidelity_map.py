@@ -137,6 +137,24 @@ def cpu_of(root: Path, name: str, step: str) -> float:
     return sum(e["cpu_s"] for e in read_ledger(root / LEDGER).get(name, []) if e.get("step") == step)
 
 
+def engine_cpu(folder: Path) -> float:
+    """Core-seconds of a run's engine sessions by its own record (``status.json``): each
+    session's CPU time, or for a session killed before it could record one, its wall time x
+    ranks (an upper bound on a machine not oversubscribed).
+
+    The ledger misses the sessions of a runner that outlived this script (the script stopped,
+    its ``drumlig run`` finished the run on its own): a resumed reference once read 12.5 s."""
+    path = folder / "status.json"
+    record = json.loads(path.read_text()) if path.is_file() else {}
+    total = 0.0
+    for session in [record] + list(record.get("history") or []):
+        cpu = session.get("cpu_time_s")
+        if cpu is None:
+            cpu = float(session.get("wall_time_s") or 0.0) * int(session.get("np") or record.get("np") or 1)
+        total += float(cpu)
+    return total
+
+
 # -- one job -------------------------------------------------------------------------------------
 
 def folder_of(root: Path, job: Job) -> Path:
@@ -255,7 +273,7 @@ def load_run(root: Path, job: Job) -> dict | None:
     if run_state(folder) != "done" or not is_analysed(folder):
         return None
     data = _compare_profiles().load(folder)
-    data["cpu_run"] = cpu_of(root, job.name, "run")
+    data["cpu_run"] = max(cpu_of(root, job.name, "run"), engine_cpu(folder))
     data["cpu_analyse"] = cpu_of(root, job.name, "analyse")
     with open(folder / "scene.toml", "rb") as fh:
         data["scene"] = tomllib.load(fh)
@@ -456,9 +474,10 @@ def cmd_figure(args: argparse.Namespace) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     _, summary = table(args.root)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharex=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5.2), sharex=True, layout="constrained")
     markers = dict(zip([p.name for p in POINTS], "os^vD<>px"))
     colours = {"draft": "C0", "standard": "C1", "paper": "C2"}
     for ax, key in zip(axes, ("speed_err", "packing_err")):
@@ -472,14 +491,16 @@ def cmd_figure(args: argparse.Namespace) -> None:
                         label=f"{r['preset']} {r['point']}")
         ax.axhline(0.10 if key == "speed_err" else 0.05, color="k", ls="--", lw=1)
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())  # plain core-seconds: 500, 1000, 2000
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks([300, 500, 1000, 2000, 5000, 10000])
         ax.set_ylim(bottom=0)
         ax.set_xlabel("CPU time (engine + analysis), core-seconds, one rank")
         ax.set_ylabel(f"{key.split('_')[0]} profile: rel. L2 error against the reference")
     axes[0].set_title("speed (dashed: 10 % bound)")
     axes[1].set_title("packing (dashed: 5 % bound)")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=6, loc="center right")
-    fig.tight_layout(rect=(0, 0, 0.78, 1))
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=4)
     args.docs.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.docs / "error_vs_cpu.png", dpi=120)
     print(f"wrote {args.docs / 'error_vs_cpu.png'}")
