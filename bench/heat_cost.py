@@ -11,10 +11,7 @@ whole run's CPU time (fill and settle included: the heat fix runs there too) and
 from __future__ import annotations
 
 import argparse
-import re
-import resource
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,22 +20,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from drumlig.render.folder import render_run  # noqa: E402
 from drumlig.render.heat import Heat  # noqa: E402
 from drumlig.render.scene import Numerics, small_scene  # noqa: E402
+from engine_run import LOOP, run_deck  # noqa: E402  (bench/engine_run.py, beside this script)
 
-_LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps with (\d+) atoms")
 
 
 def run_once(run: Path, engine: str) -> dict[str, float]:
     """Run ``run/deck.lmp``; its child CPU time (s) and the last loop's time, steps and atoms."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    with open(run / "log.screen", "w") as screen:
-        proc = subprocess.run([engine, "-in", "deck.lmp", "-log", "log.liggghts"], cwd=run, stdout=screen,
-                              stderr=subprocess.STDOUT)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise SystemExit(f"{run}: the engine failed (exit {proc.returncode}), see {run / 'log.screen'}")
-    loops = _LOOP.findall((run / "log.screen").read_text())
-    loop, steps, atoms = loops[-1]
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    cpu, screen = run_deck(run, engine)
+    loop, steps, atoms = LOOP.findall(screen)[-1]
     return {"cpu": cpu, "loop": float(loop), "steps": int(steps), "atoms": int(atoms)}
 
 

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import re
-import resource
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -30,8 +28,8 @@ from drumlig.render.folder import render_run  # noqa: E402
 from drumlig.render.record import RunRecord  # noqa: E402
 from drumlig.render.scene import small_scene  # noqa: E402
 from drumlig.run.bed import surface_height  # noqa: E402
+from engine_run import LOOP, run_deck  # noqa: E402  (bench/engine_run.py, beside this script)
 
-_LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps with (\d+) atoms")
 _POUR = re.compile(r"drumlig: pour (\d+) of")
 
 #: (label, numerics fields, fill fields): the old small scene first, the ratios' reference
@@ -45,19 +43,12 @@ VARIANTS = (
 
 def run_once(run: Path, engine: str) -> dict[str, float]:
     """Run ``run/deck.lmp``: its CPU time split into fill and rotation by the loop times."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    with open(run / "log.screen", "w") as screen:
-        proc = subprocess.run([engine, "-in", "deck.lmp", "-log", "log.liggghts"], cwd=run, stdout=screen,
-                              stderr=subprocess.STDOUT)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise SystemExit(f"{run}: the engine failed (exit {proc.returncode}), see {run / 'log.screen'}")
-    text = (run / "log.screen").read_text()
-    loops = [float(t) for t, _, _ in _LOOP.findall(text)]
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    share = loops[-1] / sum(loops)  # the last run of the deck is the rotation
+    cpu, text = run_deck(run, engine)
+    loops = LOOP.findall(text)
+    seconds = [float(t) for t, _, _ in loops]
+    share = seconds[-1] / sum(seconds)  # the last run of the deck is the rotation
     return {"cpu_fill": cpu * (1 - share), "cpu_rotation": cpu * share,
-            "pours": len(_POUR.findall(text)), "atoms": int(_LOOP.findall(text)[-1][2])}
+            "pours": len(_POUR.findall(text)), "atoms": int(loops[-1][2])}
 
 
 def frames(run: Path, pattern: str) -> list:
