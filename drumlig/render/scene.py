@@ -268,6 +268,16 @@ class Scene:
         """A copy with some fields of some sections replaced, the rest of each section kept.
 
         ``scene.updated(numerics={"revolutions": 2.0}, fill={"beta": -0.5})``.
+
+        Parameters
+        ----------
+        **changes : mapping of str to mapping
+            Section name (``geometry``, ``fill``, ``numerics``, ...) to ``{field: new value}``.
+
+        Raises
+        ------
+        ConfigError
+            A name that is not a section, or a field its section does not have.
         """
         sections = {}
         for name, values in changes.items():
