@@ -37,8 +37,8 @@ def corner_scene(radius: float, cfg: str, froude: float, beta: float, revolution
     scene = small_scene(geometry=Geometry.from_config(cfg, drum_radius=radius, drum_length=0.024),
                         motion=Motion(froude=froude))
     # the walls of a real run (48 facets around a circle), not the small scene's cheaper 24:
-    # the largest time step is admitted for those (at 24 a bead once sank 14 % of a diameter
-    # into the pipe of C0_fast_high)
+    # the largest time step is admitted for those (at 24 a bead of C0_fast_high once overlapped
+    # the pipe by 14 % of a diameter, over the 10 % below)
     numerics = {"dt_fraction": DT_FRACTION_LIMIT, "mesh_size": 0.008, "min_segments": 48,
                 "revolutions": revolutions, "transient_revolutions": 1.0}
     return scene.updated(fill={"beta": beta}, numerics=numerics)

@@ -423,8 +423,8 @@ def small_scene(**overrides: Any) -> Scene:
     (``bench/small_scene.py``, docs/engine.md): the walls have 24 facets around each circle
     (the default 48 made 3.1 x the triangles and a rotation step about 1.4 x dearer; the
     facets sag 0.1 bead radius), and the pour stops one diameter above h0 instead of two (the
-    last pours of a 12-diameter drum add three to eight beads each: 8 or 9 pours instead of
-    14 to 21, the bed's count within 6 beads).
+    last pours of a 12-diameter drum add three to eight beads each: at beta 0.5, 8 or 9 pours
+    instead of 14 to 21, the bed's count within 6 beads).
     """
     base = Scene(
         geometry=Geometry(drum_radius=0.05, drum_length=0.024, config="C0", ratio=CONFIGS["C0"]),
