@@ -37,7 +37,10 @@ The reference profile of a point is the bin-wise mean over its reference seeds; 
 reference seed against the other (the floor: an error below it, or below the draft's own seed
 spread, is "no measurable difference", column ``*_measurable``). ``table`` writes ``runs.csv``
 (one row per run) and ``map.csv`` (one row per point and preset: means over seeds and their
-sample standard deviations, CPU ratio to the reference, regime agreement).
+sample standard deviations, CPU ratio to the reference, regime agreement), and archives every
+finished run's small results under ``docs/fidelity-map/archive/`` (``bench/archive.py``: the
+scene, record, stability report, profiles, zones, regime and CPU, about 30 kB a run), from
+which ``table`` and ``figure`` read the runs whose folders are gone.
 
 ``run`` takes the jobs in the order of :func:`plan` (point by point: two draft seeds and the
 reference; then the second reference seeds and the dt check), renders what is missing, runs what is not done
@@ -58,7 +61,6 @@ import os
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -267,17 +269,41 @@ def _compare_profiles():
     return compare_profiles
 
 
-def load_run(root: Path, job: Job) -> dict | None:
-    """The analysed files of a finished job, or ``None``."""
+#: Where ``table`` keeps the results of every finished run (bench/archive.py), and where it reads
+#: them back for runs whose folders are gone: references cost hours, and disks get lost.
+ARCHIVE = HERE.parent / "docs" / "fidelity-map" / "archive"
+#: The CPU of an archived run (core-seconds of its engine sessions and of its analysis).
+CPU_FILE = "cpu.json"
+
+
+def load_run(root: Path, job: Job, archive: Path | None = ARCHIVE, keep: bool = False) -> dict | None:
+    """The analysed files of a finished job, or ``None``.
+
+    Read from the run folder when it is there (and then, with ``keep``, archived), else from
+    its archive under ``archive``."""
     folder = folder_of(root, job)
-    if run_state(folder) != "done" or not is_analysed(folder):
+    if run_state(folder) == "done" and is_analysed(folder):
+        data = _compare_profiles().load(folder)
+        data["cpu_run"] = max(cpu_of(root, job.name, "run"), engine_cpu(folder))
+        data["cpu_analyse"] = cpu_of(root, job.name, "analyse")
+        if keep and archive is not None:
+            cpu = {"run": round(data["cpu_run"], 1), "analyse": round(data["cpu_analyse"], 1)}
+            _archive().archive_run(folder, archive, {CPU_FILE: json.dumps(cpu) + "\n"})
+    elif archive is not None and (archive / job.name / CPU_FILE).is_file() and is_analysed(archive / job.name):
+        data = _compare_profiles().load(archive / job.name)
+        cpu = json.loads((archive / job.name / CPU_FILE).read_text())
+        data["cpu_run"], data["cpu_analyse"] = float(cpu["run"]), float(cpu["analyse"])
+    else:
         return None
-    data = _compare_profiles().load(folder)
-    data["cpu_run"] = max(cpu_of(root, job.name, "run"), engine_cpu(folder))
-    data["cpu_analyse"] = cpu_of(root, job.name, "analyse")
-    with open(folder / "scene.toml", "rb") as fh:
-        data["scene"] = tomllib.load(fh)
+    data["scene"] = data.get("scene") or {}
     return data
+
+
+def _archive():
+    sys.path.insert(0, str(HERE))
+    import archive
+
+    return archive
 
 
 def mean_profile(runs: list[dict]):
@@ -350,13 +376,15 @@ def summary_row(rows: list[dict], ref_cpu: float, ref_regime: str, floor: dict) 
     return out
 
 
-def table(root: Path) -> tuple[list[dict], list[dict]]:
-    """Per-run rows and per-(point, preset) rows of every point whose reference is done."""
+def table(root: Path, archive: Path | None = ARCHIVE, keep: bool = False) -> tuple[list[dict], list[dict]]:
+    """Per-run rows and per-(point, preset) rows of every point whose reference is done (from
+    the run folders under ``root``, or from ``archive`` for runs no longer there; ``keep``
+    archives what was read from a folder)."""
     cp = _compare_profiles()
     runs, summary = [], []
     for point in POINTS:
         refs = [(j, d) for j in plan() if j.point == point and j.preset == REFERENCE
-                for d in [load_run(root, j)] if d is not None]
+                for d in [load_run(root, j, archive, keep)] if d is not None]
         if not refs:
             print(f"{point.name}: no reference yet, left out", file=sys.stderr)
             continue
@@ -370,7 +398,7 @@ def table(root: Path) -> tuple[list[dict], list[dict]]:
                      "ref_seed_packing_err": cp.rel_l2(b, a, "packing", MIN_COUNT)["err"]}
         presets: dict[str, list[dict]] = {}
         for job in (j for j in plan() if j.point == point):
-            data = load_run(root, job)
+            data = load_run(root, job, archive, keep)
             if data is None:
                 continue
             row = run_row(point, job, data, ref_profile, ref_cpu)
@@ -456,7 +484,7 @@ def measured(summary: list[dict]) -> dict:
 
 
 def cmd_table(args: argparse.Namespace) -> None:
-    runs, summary = table(args.root)
+    runs, summary = table(args.root, args.docs / "archive", keep=True)
     args.docs.mkdir(parents=True, exist_ok=True)
     _write_csv(args.docs / "runs.csv", runs, RUN_COLUMNS)
     _write_csv(args.docs / "map.csv", summary, SUMMARY_COLUMNS)
@@ -476,7 +504,7 @@ def cmd_figure(args: argparse.Namespace) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.ticker import NullFormatter, ScalarFormatter
 
-    _, summary = table(args.root)
+    _, summary = table(args.root, args.docs / "archive")
     fig, axes = plt.subplots(1, 2, figsize=(10, 5.2), sharex=True, layout="constrained")
     markers = dict(zip([p.name for p in POINTS], "os^vD<>px"))
     colours = {"draft": "C0", "standard": "C1", "paper": "C2"}

@@ -143,3 +143,36 @@ def test_sweep_renders_the_grid_at_the_preset(tmp_path):
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert "'x' is not one of 'draft', 'standard', 'paper'" in bad.stderr
     assert not (tmp_path / "runs2").exists()
+
+
+def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small_run, tmp_path, monkeypatch):
+    import importlib.util
+    import json
+    import shutil
+
+    import pandas as pd
+
+    from drumlig.analyse.per_run import analyse_run
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    monkeypatch.syspath_prepend(str(bench))
+    spec = importlib.util.spec_from_file_location("fidelity_map", bench / "fidelity_map.py")
+    fmap = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "fidelity_map", fmap)
+    spec.loader.exec_module(fmap)
+    job = fmap.plan()[0]
+    folder = fmap.folder_of(tmp_path / "study", job)
+    shutil.copytree(small_run, folder)
+    analyse_run(folder, force=True)
+    (folder / "status.json").write_text(json.dumps({"state": "done", "cpu_time_s": 12.5, "np": 1}))
+    archive = tmp_path / "archive"
+
+    live = fmap.load_run(tmp_path / "study", job, archive, keep=True)
+    shutil.rmtree(folder)
+    kept = fmap.load_run(tmp_path / "study", job, archive)
+
+    assert kept is not None and kept["cpu_run"] == live["cpu_run"] == 12.5
+    pd.testing.assert_frame_equal(kept["profile"], live["profile"])
+    assert kept["regime"] == live["regime"] and kept["zones"] == live["zones"]
+    assert sum(f.stat().st_size for f in (archive / job.name).rglob("*") if f.is_file()) < 100_000
+    assert fmap.load_run(tmp_path / "study", job, tmp_path / "elsewhere") is None
