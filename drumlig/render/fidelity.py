@@ -1,13 +1,14 @@
 """Fidelity presets: named bundles of the knobs that trade accuracy for CPU time.
 
-A preset only sets scene inputs (drum length and ends, time-step fraction, stiffness,
-revolutions, ...), so a run rendered with ``--fidelity draft`` is described, identified and
-reproduced by its ``scene.toml`` like any other; explicit command-line options override the
-preset's values. The values and the numbers quoted come from the study in
-``docs/fidelity.md`` (``bench/fidelity_study.py``): errors are relative L2 errors of the ring
-speed and packing profiles against the reference run (C2, 20 rpm, beta 0.5, full drum,
-dt = 0.05 t_c, 4 revolutions), CPU is engine plus analysis core-seconds on this 2-core VM.
-"""
+A preset only sets scene inputs (drum length and ends, time-step fraction, rolling resistance,
+revolutions, ring dumps), so a run rendered with ``--fidelity draft`` is described, identified
+and reproduced by its ``scene.toml`` like any other; explicit command-line options override the
+preset's values. What a preset costs and loses is measured on the validation map
+(``bench/fidelity_map.py``, ``docs/fidelity.md``): at every point, relative L2 errors of the
+ring speed and packing profiles against that point's reference (``standard``: the full drum with
+end plates, dt = 0.1 t_c, 4 revolutions), with their seed-to-seed spreads, and the reference's
+CPU over the preset's. The worst case over the points measured so far is kept in the package
+(:data:`MEASURED_FILE`) and printed by ``drumlig render --fidelity X``."""
 
 from __future__ import annotations
 
@@ -92,9 +93,9 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
         ),
         Fidelity(
             "paper",
-            "the study's reference: dt 0.05 t_c and 72 ring dumps per revolution (on the default "
-            "full drum with plates, 4 revolutions)",
-            "the reference itself (error 0 by definition; its revolution-to-revolution spread is the floor)",
+            "the one-point study's reference, and the map's check of standard's step: dt 0.05 t_c "
+            "and 72 ring dumps per revolution (on the default full drum with plates, 4 revolutions)",
+            "measured: see docs/fidelity.md",
             numerics={"dt_fraction": 0.05},
             output={"ring_dumps_per_revolution": 72},
         ),
