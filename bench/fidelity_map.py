@@ -8,8 +8,11 @@ error comes with its seed-to-seed spread; one ``paper`` run (dt 0.05 t_c) checks
 
 The validation points (besides the earlier study's C2, 20 rpm, beta 0.5), and why:
 
-* ``C2_rpm20_b-1.0``: Monoflow-down at low beta (the draft campaign's MD point on C2): the top
-  bins empty, the flow under the pipe only -- the regime boundary on the low side;
+* ``C2_rpm20_b-1.0``: low beta on C2, chosen as Monoflow-down (the draft campaign's MD point
+  on C2); its reference came out Biflow next to the boundary (under share 0.857 against the
+  MD threshold 0.9), so it is the point just above the low-side boundary;
+* ``C1_rpm20_b-1.0``: Monoflow-down for certain (the draft campaign's under share 1.0 on C1):
+  the top bins empty, the flow under the pipe only -- the low side of the boundary;
 * ``C1_rpm20_b1.5``: just below Monoflow-up at high beta (C1 goes MU at beta 2 in the draft
   campaign): the weak flow under the pipe that the draft may lose;
 * ``C2_rpm10_b0.5`` and ``C2_rpm40_b0.5``: the slowest and fastest speeds (Fr 0.022 and 0.357):
@@ -91,7 +94,8 @@ class Point:
 
 POINTS = (
     Point("C2", 20, 0.5, "the earlier study's point (Biflow)"),
-    Point("C2", 20, -1.0, "Monoflow-down at low beta"),
+    Point("C2", 20, -1.0, "low beta, next to the MD boundary (reference BF, under share 0.857)"),
+    Point("C1", 20, -1.0, "Monoflow-down at low beta (draft campaign: under share 1.0)"),
     Point("C1", 20, 1.5, "just below Monoflow-up at high beta"),
     Point("C2", 10, 0.5, "slowest speed, Fr 0.022"),
     Point("C2", 40, 0.5, "fastest speed, Fr 0.357"),
@@ -509,7 +513,7 @@ def cmd_figure(args: argparse.Namespace) -> None:
 
     _, summary = table(args.root, args.docs / "archive")
     fig, axes = plt.subplots(1, 2, figsize=(10, 5.2), sharex=True, layout="constrained")
-    markers = dict(zip([p.name for p in POINTS], "os^vD<>px"))
+    markers = dict(zip([p.name for p in POINTS], "os^vD<>pxh"))
     colours = {"draft": "C0", "standard": "C1", "paper": "C2"}
     for ax, key in zip(axes, ("speed_err", "packing_err")):
         for r in summary:
