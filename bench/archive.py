@@ -5,7 +5,7 @@ reference the study measured against: on 2026-12-24 the map's two finished point
 core-hours of references) were gone and had to be run again. An archive keeps what the study's
 tables are computed from -- the scene, the run's own record and CPU, the stability report and
 the analysis summaries (ring profile, per revolution, zones, regime, angle of repose, the
-analysis options) -- about 30 kB per run, in folders laid out like run folders, so that
+analysis options) -- about 50 kB per run, in folders laid out like run folders, so that
 ``bench/compare_profiles.py``, ``bench/variants_vs_reference.py`` and ``bench/fidelity_map.py``
 read an archived run as they read the run itself.
 

@@ -1,7 +1,7 @@
 """The fidelity presets held to the map: validation points x presets x seeds.
 
 Issue 11. At every validation point the reference is the ``standard`` preset (full drum with end
-plates, dt 0.1 t_c, 4 revolutions); ``draft`` is judged against it. Seeds are independent fills
+plates, dt 0.1 t_c, 4 revolutions); ``draft`` and ``fast`` are judged against it. Seeds are independent fills
 (``--seed``): two of the draft at every point and of the reference at two points, so that every
 error comes with its seed-to-seed spread; one ``paper`` run (dt 0.05 t_c) checks dt 0.1 against
 0.05 at a point other than the earlier study's.
@@ -42,7 +42,7 @@ spread, is "no measurable difference", column ``*_measurable``). ``table`` write
 (one row per run) and ``map.csv`` (one row per point and preset: means over seeds and their
 sample standard deviations, CPU ratio to the reference, regime agreement), and archives every
 finished run's small results under ``docs/fidelity-map/archive/`` (``bench/archive.py``: the
-scene, record, stability report, profiles, zones, regime and CPU, about 30 kB a run), from
+scene, record, stability report, profiles, zones, regime and CPU, about 50 kB a run), from
 which ``table`` and ``figure`` read the runs whose folders are gone.
 
 ``run`` takes the jobs in the order of :func:`plan` (point by point: two draft seeds and the
@@ -124,14 +124,15 @@ def plan() -> list[Job]:
     """Every run of the study, most needed first: point by point, both draft seeds and the
     reference (so that each finished point gives an error with its seed spread, and a study cut
     short still has whole points); the second reference seeds as soon as their point is whole
-    (the floor of every error, and the two-seed check of the count-trimmed fill), the dt check
-    last."""
+    (the floor of every error, and the two-seed check of the count-trimmed fill); then the dt
+    check; then ``fast`` (the full drum at the draft's step) at every point, one seed."""
     jobs = []
     for p in POINTS:
         jobs += [Job(p, "draft", s) for s in SEEDS] + [Job(p, REFERENCE, SEEDS[0])]
         if p.name in REFERENCE_SEED_POINTS:
             jobs.append(Job(p, REFERENCE, SEEDS[1]))
     jobs.append(Job(POINTS_BY_NAME[DT_CHECK_POINT], "paper", SEEDS[0]))
+    jobs += [Job(p, "fast", SEEDS[0]) for p in POINTS]
     return jobs
 
 
@@ -514,7 +515,7 @@ def cmd_figure(args: argparse.Namespace) -> None:
     _, summary = table(args.root, args.docs / "archive")
     fig, axes = plt.subplots(1, 2, figsize=(10, 5.2), sharex=True, layout="constrained")
     markers = dict(zip([p.name for p in POINTS], "os^vD<>pxh"))
-    colours = {"draft": "C0", "standard": "C1", "paper": "C2"}
+    colours = {"draft": "C0", "standard": "C1", "paper": "C2", "fast": "C3"}
     for ax, key in zip(axes, ("speed_err", "packing_err")):
         for r in summary:
             if not math.isfinite(r[key]):

@@ -41,7 +41,7 @@ def test_bad_input(tmp_path, args, match):
         (["--fr", "fast"], "'fast' is not a valid float"),
         (["--ends", "open"], "'open' is not one of 'plates', 'periodic'"),
         (["--mixing-rule", "max"], "'max' is not one of 'mean', 'min_angle'"),
-        (["--fidelity", "ultra"], "'ultra' is not one of 'draft', 'standard', 'paper'"),
+        (["--fidelity", "ultra"], "'ultra' is not one of 'draft', 'fast', 'standard', 'paper'"),
         (["--colour", "red"], "No such option '--colour'"),
     ],
 )

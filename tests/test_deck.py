@@ -7,7 +7,7 @@ import pytest
 
 from drumlig.render import deck
 from drumlig.errors import TemplateError
-from drumlig.render.scene import Geometry, Numerics, Scene, small_scene
+from drumlig.render.scene import Fill, Geometry, Numerics, Scene, small_scene
 from drumlig.render.folder import deck_texts
 
 GOLDEN = Path(__file__).parent / "golden"
@@ -106,5 +106,5 @@ def test_count_trim_keeps_the_derived_count_and_height_trim_cuts_at_h0():
     count, _ = deck_texts(s)
     assert f'if "${{trim_count}} < {d.n_particles}" then "variable trim_lo equal ${{trim_mid}}"' in count
     assert "delete_atoms region above_trim" in count and "above_h0" not in count
-    height, _ = deck_texts(Scene())  # the default
+    height, _ = deck_texts(Scene(fill=Fill(trim="height")))
     assert "delete_atoms region above_h0" in height and "trim_count" not in height

@@ -24,6 +24,17 @@ def test_draft_is_a_slab_of_five_diameters_with_a_coarser_step():
     assert draft.id != paper.id
 
 
+def test_fast_keeps_the_full_drum_and_its_plates_at_a_coarser_step():
+    paper = Scene()
+    fast = apply_fidelity(paper, "fast")
+    assert (fast.geometry.drum_length, fast.geometry.ends) == (paper.geometry.drum_length, "plates")
+    assert fast.numerics.dt_fraction == 2 * paper.numerics.dt_fraction and fast.numerics.rolling_friction == 0
+    assert fast.numerics.revolutions == 3 < paper.numerics.revolutions
+    assert fidelity_of(fast) == "fast" and fidelity_of(apply_fidelity(paper, "draft")) == "draft"
+    # the draft's step on a full drum with rolling resistance is neither preset
+    assert fidelity_of(fast.updated(numerics={"rolling_friction": 0.1})) == "custom"
+
+
 def test_draft_never_lengthens_a_drum_shorter_than_its_slab():
     small = small_scene()
     assert apply_fidelity(small, "draft").geometry.drum_length == small.geometry.drum_length
@@ -38,7 +49,7 @@ def test_standard_is_the_defaults_and_every_preset_is_a_valid_safe_scene():
 
 
 def test_unknown_preset_names_the_allowed_ones():
-    with pytest.raises(ConfigError, match="'ultra' is unknown; allowed: draft, standard, paper"):
+    with pytest.raises(ConfigError, match="'ultra' is unknown; allowed: draft, fast, standard, paper"):
         apply_fidelity(Scene(), "ultra")
 
 
@@ -141,7 +152,7 @@ def test_sweep_renders_the_grid_at_the_preset(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "drumlig", "sweep", "--small", "--beta", "0", "--fidelity", "x",
                           "--out", "runs2"], cwd=tmp_path, capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
-    assert "'x' is not one of 'draft', 'standard', 'paper'" in bad.stderr
+    assert "'x' is not one of 'draft', 'fast', 'standard', 'paper'" in bad.stderr
     assert not (tmp_path / "runs2").exists()
 
 

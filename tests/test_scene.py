@@ -49,12 +49,13 @@ def test_derived_numbers_of_the_default_scene():
     assert d.tc_min == pytest.approx(d.particle_particle.contact_time * 0.92**1.5, rel=1e-3)
     assert d.steps_per_revolution == math.ceil(d.period / d.dt)
     assert d.steps_total == math.ceil(s.numerics.revolutions * d.steps_per_revolution)
-    # the height trim (default) estimates the count at packing_guess 0.6; the count trim keeps
-    # exactly bed_packing x the bed volume below h0
-    expected_n = 0.6 * bed_area(0.2, 0.02, 0.01) * 0.16 / s.particles.mean_volume
-    assert d.n_particles == pytest.approx(expected_n, rel=1e-3)
-    count = Scene(fill=Fill(trim="count")).derive()
-    assert count.n_particles == round(expected_n * 0.55 / 0.6) and count.pour_count_target > count.n_particles
+    # the count trim (default) keeps exactly bed_packing x the bed volume below h0; the height
+    # trim only estimates its count, at packing_guess 0.6
+    estimate = 0.6 * bed_area(0.2, 0.02, 0.01) * 0.16 / s.particles.mean_volume
+    assert s.fill.trim == "count"
+    assert d.n_particles == round(estimate * 0.55 / 0.6) and d.pour_count_target > d.n_particles
+    height = Scene(fill=Fill(trim="height")).derive()
+    assert height.n_particles == pytest.approx(estimate, rel=1e-3)
     assert d.ring_outer - d.ring_inner == pytest.approx(2 * s.particles.radius)
     lo, hi = d.box[0]
     assert lo < -0.2 and hi > 0.2  # the box contains the rotating drum
@@ -185,3 +186,14 @@ def test_trim_is_count_or_height_and_bed_packing_is_physical():
         Scene(fill=Fill(trim="surface")).validate()
     with pytest.raises(ConfigError, match="bed_packing"):
         Scene(fill=Fill(bed_packing=0.9)).validate()
+
+
+def test_a_record_from_before_a_field_existed_keeps_how_it_was_rendered():
+    # a run folder rendered before fill.trim existed was height-trimmed, whatever today's default
+    old = Scene(fill=Fill(trim="height")).to_dict()
+    del old["fill"]["trim"]
+    assert Scene.from_record(old).fill.trim == "height"
+    assert Scene.from_record(old).id == Scene(fill=Fill(trim="height")).id
+    # a scene file a user writes takes today's default
+    assert Scene.from_dict(old).fill.trim == "count" == Scene().fill.trim
+    assert Scene().id != Scene(fill=Fill(trim="height")).id

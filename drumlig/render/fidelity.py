@@ -86,6 +86,15 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
             numerics={"dt_fraction": 0.2, "rolling_friction": 0.1},
         ),
         Fidelity(
+            "fast",
+            "the full drum with end plates at a coarser step: dt 0.2 t_c, no rolling resistance, "
+            "3 revolutions (1 transient)",
+            "measured: see docs/fidelity.md",
+            max_revolutions=3.0,
+            geometry={"ends": "plates"},
+            numerics={"dt_fraction": 0.2, "rolling_friction": 0.0},
+        ),
+        Fidelity(
             "standard",
             "no change: the scene's own values (the defaults: full drum with plates, dt 0.1 t_c, "
             "4 revolutions)",

@@ -118,7 +118,7 @@ class RunRecord:
 
     @cached_property
     def scene(self) -> Scene:
-        return Scene.from_dict(self.inputs)
+        return Scene.from_record(self.inputs)
 
     @cached_property
     def derived(self) -> Derived:

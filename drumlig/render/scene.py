@@ -48,8 +48,11 @@ __all__ = [
     "environment_versions", "froude_from_omega", "next_prime", "omega_from_froude", "small_scene",
 ]
 
-#: Fields added after drumlig 0.2, with their defaults: a scene that leaves one at its default
-#: has the id it had before the field existed, so existing run folders and sweeps still match.
+#: Fields added after drumlig 0.2, with the behaviour drumlig had before them: a scene at that
+#: value has the id it had before the field existed, so existing run folders and sweeps still
+#: match, and a recorded scene that lacks the field was rendered with that value
+#: (:meth:`Scene.from_record`). ``fill.trim`` has defaulted to "count" since 0.4; before, every
+#: bed was height-trimmed.
 _ID_NEUTRAL_DEFAULTS = {("output", "dump_format"): "binary", ("fill", "pour_layer"): 0.0,
                         ("fill", "trim"): "height", ("fill", "bed_packing"): 0.55}
 
@@ -137,16 +140,17 @@ class Fill:
     The deck pours in stages: each fills the empty drum above the highest particle (plus a
     gap of one diameter) to ``insert_fraction`` by volume and lets it fall, until the bed's
     top stands ``overfill`` diameters above h0 (or ``max_pours`` stages were poured). It then
-    settles, deletes every particle whose centre lies above h0, and settles again, so the
-    surface lands on h0 whatever the packing turned out to be (docs/engine.md: a poured
-    bed's packing is not predictable to better than a diameter). ``packing_guess`` only
-    estimates the particle count for the record.
+    settles, trims the bed and settles again.
 
-    ``trim="count"`` keeps ``bed_packing x bed volume below h0 / mean bead volume`` beads
-    instead, so the count does not follow how densely the pour happened to pack: h0 is then
-    the height the bed has at ``bed_packing``, the packing measured while the drum turns (a
-    still poured bed is denser and stands lower; docs/deck.md, "Fill").  ``pour_layer`` pours
-    bands that many mean diameters thick (0: the whole empty drum), which packs the bed denser.
+    ``trim="count"`` (the default) keeps ``bed_packing x bed volume below h0 / mean bead
+    volume`` beads, so the count is set by the scene alone, not by how densely the pour
+    happened to pack: h0 is the height the bed has at ``bed_packing``, the packing measured
+    while the drum turns (a still poured bed is denser and stands lower; docs/deck.md, "Fill").
+    ``trim="height"`` (drumlig before 0.4) deletes every particle whose centre lies above h0,
+    so the still surface lands on h0 and the count follows the pour (docs/engine.md: a poured
+    bed's packing is not predictable to better than a diameter). ``packing_guess`` estimates
+    the count of a height trim for the record. ``pour_layer`` pours bands that many mean
+    diameters thick (0: the whole empty drum), which packs the bed denser.
     """
 
     beta: float = 0.5
@@ -155,7 +159,7 @@ class Fill:
     insert_fraction: float = 0.25
     max_pours: int = 40
     pour_layer: float = 0.0
-    trim: str = "height"
+    trim: str = "count"
     bed_packing: float = 0.55
 
 
@@ -304,6 +308,16 @@ class Scene:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "Scene":
         """Build from nested mappings (a scene TOML); unknown keys are errors."""
+        return _scene_from_dict(data)
+
+    @classmethod
+    def from_record(cls, inputs: Mapping[str, Any]) -> "Scene":
+        """Build from a run folder's recorded ``[inputs]``: a field added after the folder was
+        rendered takes the value that reproduces how it was rendered, not today's default."""
+        data = {name: dict(section) if isinstance(section, Mapping) else section for name, section in inputs.items()}
+        for (section, key), value in _ID_NEUTRAL_DEFAULTS.items():
+            if isinstance(data.get(section), dict):
+                data[section].setdefault(key, value)
         return _scene_from_dict(data)
 
     @classmethod
