@@ -7,7 +7,7 @@ import pytest
 
 from drumlig.render import deck
 from drumlig.errors import TemplateError
-from drumlig.render.scene import Fill, Geometry, Numerics, Scene, small_scene
+from drumlig.render.scene import Geometry, Numerics, Scene, small_scene
 from drumlig.render.folder import deck_texts
 
 GOLDEN = Path(__file__).parent / "golden"
