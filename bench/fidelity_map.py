@@ -364,8 +364,8 @@ def _mean_spread(values: list[float]) -> tuple[float, float]:
     return m, math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1))
 
 
-SUMMED = ("cpu_s", "speed_err", "packing_err", "zone1_peak", "zone1_angle", "zone2_peak",
-          "zone2_angle", "zone3_extent", "under_share", "n_atoms", "bulk_packing")
+SUMMED = ("cpu_s", "speed_err", "packing_err", "speed_rev_spread", "packing_rev_spread", "zone1_peak",
+          "zone1_angle", "zone2_peak", "zone2_angle", "zone3_extent", "under_share", "n_atoms", "bulk_packing")
 
 
 def summary_row(rows: list[dict], ref_cpu: float, ref_regime: str, floor: dict) -> dict:
@@ -450,6 +450,41 @@ def worst_cases(summary: list[dict]) -> list[str]:
     return lines
 
 
+def _pct(value: float, spread: float) -> str:
+    if not math.isfinite(value):
+        return "-"
+    return f"{100 * value:.1f} %" + (f" +- {100 * spread:.1f}" if math.isfinite(spread) else "")
+
+
+def _peak(r: dict, zone: str) -> str:
+    value, angle = r[f"{zone}_peak"], r[f"{zone}_angle"]
+    return f"{value:.3f} ({angle:.0f})" if math.isfinite(value) and math.isfinite(angle) else "-"
+
+
+def markdown(summary: list[dict]) -> str:
+    """The map as a Markdown table: one row per point and preset (``docs/fidelity-map/map.md``).
+
+    Errors are seed means +- their seed-to-seed spread, in per cent, with the runs' own
+    revolution-to-revolution spread beside them; "not measurable" marks an error below the
+    larger of its seed spread and the reference's seed-to-seed difference."""
+    head = ("| point | preset | seeds | CPU core-s | x less CPU | speed error (rev. spread) | packing error (rev. spread) "
+            "| zone I peak (deg) | zone II peak (deg) | zone III deg | call (reference's) |\n|" + "---|" * 11 + "\n")
+    lines = []
+    for r in summary:
+        def err(key):
+            rev = _pct(r[f"{key}_rev_spread"], math.nan)
+            if r["preset"] == REFERENCE:  # its own floors: the seeds' difference, the revolutions' spread
+                seeds = r.get(f"ref_seed_{key}_err", math.nan)
+                return f"seeds {_pct(seeds, math.nan)} apart ({rev})" if math.isfinite(seeds) else f"- ({rev})"
+            text = f"{_pct(r[f'{key}_err'], r[f'{key}_err_spread'])} ({rev})"
+            return text + (" not measurable" if r.get(f"{key}_measurable") is False else "")
+        ratio = "reference" if r["preset"] == REFERENCE else f"{r['cpu_ratio']:.1f}"
+        lines.append(f"| {r['point']} | {r['preset']} | {r['seeds']} | {r['cpu_s']:.0f} | {ratio} | {err('speed')} | "
+                     f"{err('packing')} | {_peak(r, 'zone1')} | {_peak(r, 'zone2')} | {r['zone3_extent']:.0f} | "
+                     f"{r['regime']} ({r['ref_regime']}) |")
+    return head + "\n".join(lines) + "\n"
+
+
 #: What ``drumlig render --fidelity X`` prints comes from here (drumlig.render.fidelity).
 MEASURED_JSON = HERE.parent / "drumlig" / "render" / "fidelity_measured.json"
 
@@ -496,6 +531,7 @@ def cmd_table(args: argparse.Namespace) -> None:
     args.docs.mkdir(parents=True, exist_ok=True)
     _write_csv(args.docs / "runs.csv", runs, RUN_COLUMNS)
     _write_csv(args.docs / "map.csv", summary, SUMMARY_COLUMNS)
+    (args.docs / "map.md").write_text(markdown(summary))
     for line in worst_cases(summary):
         print(line)
     if args.package:
