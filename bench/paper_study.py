@@ -187,7 +187,7 @@ def fidelity_label(inputs: dict[str, Any]) -> tuple[str, str]:
         return "unknown", json.dumps(knobs)
     radius = float(inputs.get("particles", {}).get("radius", 0.004))
     best = None
-    for name in FIDELITIES:
+    for name in sorted(FIDELITIES, key=lambda n: n != "standard"):  # a tie goes to the defaults
         d = apply_fidelity(Scene(), name).to_dict()
         diff = {}
         for s, k in _FIDELITY_KNOBS:

@@ -156,8 +156,10 @@ def test_whole_chain_on_the_small_run(real):
     scale = math.sqrt(2 * G * rec.inputs["geometry"]["drum_radius"])
     rim = d.omega * rec.inputs["geometry"]["drum_radius"] / scale
     # The dense bed is carried by the drum, slower than its rim; grains cascading over the pipe
-    # may pass the rim speed but not the rim speed plus a free fall across the drum.
-    dense = (prof["packing"] > 0.3).to_numpy()
+    # may pass the rim speed but not the rim speed plus a free fall across the drum. (The ring
+    # is one diameter wide at a wall, so its packing is lower than the bulk's; the flow starting
+    # over the pipe's top reaches 0.30.)
+    dense = (prof["packing"] > 0.35).to_numpy()
     assert dense.any() and np.all(prof["speed_scaled"].to_numpy()[dense] < rim)
     assert np.all(speed < rim + math.sqrt(2.0))
 

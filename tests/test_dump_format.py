@@ -14,8 +14,10 @@ IDS_BEFORE = {"paper": "139b1a23130a", "small": "6eee801d3d84"}
 
 def test_the_binary_default_keeps_the_ids_of_earlier_scenes():
     # the small scene of 0.2.0 (48 facets around a circle, overfill 2; cheaper since)
-    old_small = small_scene().updated(fill={"overfill": 2.0}, numerics={"mesh_size": 0.008, "min_segments": 48})
-    assert Scene().id == IDS_BEFORE["paper"] and old_small.id == IDS_BEFORE["small"]
+    # (and height-trimmed, as every bed was before drumlig 0.4)
+    old_small = small_scene().updated(fill={"overfill": 2.0, "trim": "height"},
+                                      numerics={"mesh_size": 0.008, "min_segments": 48})
+    assert Scene().updated(fill={"trim": "height"}).id == IDS_BEFORE["paper"] and old_small.id == IDS_BEFORE["small"]
     text = small_scene().replace(output=replace(small_scene().output, dump_format="text"))
     assert text.id != small_scene().id
 

@@ -32,11 +32,13 @@ from drumlig.render.scene import Geometry, Motion, Output, Scene, small_scene
 def test_a_scene_without_heat_keeps_its_id_and_its_deck_id():
     # The ids of drumlig before [heat] existed (measured on the commit before it); the small
     # scene has changed since (24 facets around a circle, overfill 1), so its old self is pinned.
-    assert Scene().id == "139b1a23130a"
-    old_small = small_scene().updated(fill={"overfill": 2.0}, numerics={"mesh_size": 0.008, "min_segments": 48})
+    # Both were height-trimmed, as every bed was before drumlig 0.4.
+    height = {"trim": "height"}
+    assert Scene().updated(fill=height).id == "139b1a23130a"
+    old_small = small_scene().updated(fill={"overfill": 2.0, **height}, numerics={"mesh_size": 0.008, "min_segments": 48})
     assert old_small.id == "6eee801d3d84"
-    # the deck since a pour that finds no room ends the fill (heat changed nothing in it)
-    assert deck_identity(Scene()).id == "3d2d211461ee"
+    # the deck of drumlig 0.4 (count trim; its version is part of the deck id): heat changed nothing in it
+    assert deck_identity(Scene()).id == "40493789a4ef"
     assert "heat" not in Scene().to_dict()
     fresh, resume = deck_texts(small_scene())
     assert "heat" not in fresh.lower() and "Temp" not in fresh and "heat" not in resume.lower()
