@@ -37,8 +37,9 @@ Usage::
 
 The reference profile of a point is the bin-wise mean over its reference seeds; the
 ``standard`` rows give each seed's error against that mean, ``ref_seed_*_err`` the error of one
-reference seed against the other (the floor: an error below it, or below the draft's own seed
-spread, is "no measurable difference", column ``*_measurable``). ``table`` writes ``runs.csv``
+reference seed against the other and ``ref_rev_*_spread`` the reference's revolution-to-revolution
+spread (the floors: an error below either, or below the preset's own seed spread, is "no
+measurable difference", column ``*_measurable``). ``table`` writes ``runs.csv``
 (one row per run) and ``map.csv`` (one row per point and preset: means over seeds and their
 sample standard deviations, CPU ratio to the reference, regime agreement), and archives every
 finished run's small results under ``docs/fidelity-map/archive/`` (``bench/archive.py``: the
@@ -379,8 +380,12 @@ def summary_row(rows: list[dict], ref_cpu: float, ref_regime: str, floor: dict) 
     out["regime_agrees"] = all(r["regime"] == ref_regime for r in rows)
     out.update(floor)
     for key in ("speed", "packing"):
-        err, spread = out[f"{key}_err"], max(out[f"{key}_err_spread"], floor.get(f"ref_seed_{key}_err", math.nan))
-        out[f"{key}_measurable"] = (bool(err > spread) if math.isfinite(spread) else "")
+        # the largest of the preset's own seed spread, the reference's seed difference and its
+        # revolution spread, where known
+        floors = [v for v in (out[f"{key}_err_spread"], floor.get(f"ref_seed_{key}_err", math.nan),
+                              floor.get(f"ref_rev_{key}_spread", math.nan)) if math.isfinite(v)]
+        err = out[f"{key}_err"]
+        out[f"{key}_measurable"] = bool(err > max(floors)) if floors else ""
     return out
 
 
@@ -399,11 +404,14 @@ def table(root: Path, archive: Path | None = ARCHIVE, keep: bool = False) -> tup
         ref_profile = mean_profile([d for _, d in refs])
         ref_cpu = sum(d["cpu_run"] + d["cpu_analyse"] for _, d in refs) / len(refs)
         ref_regime = refs[0][1]["regime"].get("regime", "")
-        floor = {}
+        # the reference's own revolution-to-revolution spread, mean over its seeds
+        floor = {f"ref_rev_{key}_spread": sum(cp.rel_l2(d["profile"], ref_profile, col, MIN_COUNT)["run_spread"]
+                                              for _, d in refs) / len(refs)
+                 for key, col in (("speed", "speed_scaled"), ("packing", "packing"))}
         if len(refs) >= 2:  # the seed-to-seed difference of the reference itself
             a, b = refs[0][1]["profile"], refs[1][1]["profile"]
-            floor = {"ref_seed_speed_err": cp.rel_l2(b, a, "speed_scaled", MIN_COUNT)["err"],
-                     "ref_seed_packing_err": cp.rel_l2(b, a, "packing", MIN_COUNT)["err"]}
+            floor.update({"ref_seed_speed_err": cp.rel_l2(b, a, "speed_scaled", MIN_COUNT)["err"],
+                          "ref_seed_packing_err": cp.rel_l2(b, a, "packing", MIN_COUNT)["err"]})
         presets: dict[str, list[dict]] = {}
         for job in (j for j in plan() if j.point == point):
             data = load_run(root, job, archive, keep)
@@ -423,7 +431,8 @@ RUN_COLUMNS = ["point", "preset", "seed", "cpu_s", "cpu_ratio", "speed_err", "sp
                "surface", "fidelity_recorded"]
 SUMMARY_COLUMNS = (["point", "preset", "seeds", "cpu_ratio"]
                    + [c for k in SUMMED for c in (k, f"{k}_spread")]
-                   + ["ref_seed_speed_err", "ref_seed_packing_err", "speed_measurable", "packing_measurable",
+                   + ["ref_seed_speed_err", "ref_seed_packing_err", "ref_rev_speed_spread", "ref_rev_packing_spread",
+                      "speed_measurable", "packing_measurable",
                       "regime", "ref_regime", "regime_agrees"])
 
 
