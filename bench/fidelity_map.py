@@ -574,7 +574,7 @@ def cmd_figure(args: argparse.Namespace) -> None:
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(ScalarFormatter())  # plain core-seconds: 500, 1000, 2000
         ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_xticks([300, 500, 1000, 2000, 5000, 10000])
+        ax.set_xticks([50, 100, 200, 500, 1000, 2000, 5000])
         ax.set_ylim(bottom=0)
         ax.set_xlabel("CPU time (engine + analysis), core-seconds, one rank")
         ax.set_ylabel(f"{key.split('_')[0]} profile: rel. L2 error against the reference")
