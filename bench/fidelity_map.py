@@ -98,11 +98,12 @@ POINTS = (
     Point("C2", 20, -1.0, "low beta, next to the MD boundary (reference BF, under share 0.857)"),
     Point("C1", 20, -1.0, "Monoflow-down at low beta (draft campaign: under share 1.0)"),
     Point("C1", 20, 1.5, "just below Monoflow-up at high beta"),
-    Point("C2", 10, 0.5, "slowest speed, Fr 0.022"),
     Point("C2", 40, 0.5, "fastest speed, Fr 0.357"),
     Point("C0", 20, 0.5, "biggest pipe, Rd/Rp 10/3"),
     Point("C3", 20, 0.5, "smallest pipe, Rd/Rp 15"),
     Point("C2", 20, 3.0, "fill well above the pipe, beta 3"),
+    # last: twice the steps of 20 rpm, the dearest point (its reference about 40 core-minutes)
+    Point("C2", 10, 0.5, "slowest speed, Fr 0.022"),
 )
 POINTS_BY_NAME = {p.name: p for p in POINTS}
 #: Points whose reference is run with two seeds; the point whose dt 0.1 is checked against 0.05.
