@@ -96,11 +96,9 @@ def test_render_prints_the_measured_worst_case_of_its_preset(monkeypatch):
     assert "not measured" in fid.measured_worst_case("paper")
 
 
-def test_the_bench_writes_what_render_reads(tmp_path, monkeypatch):
+def _fidelity_map(monkeypatch):
+    """bench/fidelity_map.py as a module (it is a script beside its helpers, not in the package)."""
     import importlib.util
-    import json
-
-    import drumlig.render.fidelity as fid
 
     bench = Path(__file__).resolve().parents[1] / "bench"
     monkeypatch.syspath_prepend(str(bench))
@@ -108,6 +106,35 @@ def test_the_bench_writes_what_render_reads(tmp_path, monkeypatch):
     fmap = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "fidelity_map", fmap)  # its dataclasses look themselves up there
     spec.loader.exec_module(fmap)
+    return fmap
+
+
+def test_an_error_below_any_floor_is_not_measurable(monkeypatch):
+    fmap = _fidelity_map(monkeypatch)
+    nan = float("nan")
+
+    def seed(speed, packing):
+        return {"point": "P", "preset": "fast", "regime": "BF", "cpu_s": 100.0, "speed_err": speed,
+                "packing_err": packing, **{k: 0.0 for k in fmap.SUMMED if k not in ("cpu_s", "speed_err", "packing_err")}}
+
+    floor = {"ref_rev_speed_spread": 0.016, "ref_rev_packing_spread": 0.024, "ref_seed_speed_err": nan}
+    one = fmap.summary_row([seed(0.015, 0.030)], 400.0, "BF", floor)
+    # one seed: no seed spread, no reference seed difference; the revolution spread still counts
+    assert one["speed_measurable"] is False and one["packing_measurable"] is True
+    two = fmap.summary_row([seed(0.001, 0.03), seed(0.03, 0.03)], 400.0, "BF", floor)
+    assert two["speed_measurable"] is False  # mean 0.0155 within its own seed spread 0.0205
+    far = fmap.summary_row([seed(0.10, 0.03), seed(0.12, 0.03)], 400.0, "BF", floor)
+    assert far["speed_measurable"] is True  # 0.11 against a seed spread of 0.014
+    assert two["cpu_ratio"] == 4.0 and two["regime_agrees"] is True
+    assert "not measurable" in fmap.markdown([one]) and "4.0" in fmap.markdown([two])
+
+
+def test_the_bench_writes_what_render_reads(tmp_path, monkeypatch):
+    import json
+
+    import drumlig.render.fidelity as fid
+
+    fmap = _fidelity_map(monkeypatch)
     nan = float("nan")
     rows = [{"point": p, "preset": "draft", "speed_err": e, "speed_err_spread": 0.01, "packing_err": k,
              "packing_err_spread": nan, "cpu_ratio": r, "regime_agrees": a}
@@ -157,7 +184,6 @@ def test_sweep_renders_the_grid_at_the_preset(tmp_path):
 
 
 def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small_run, tmp_path, monkeypatch):
-    import importlib.util
     import json
     import shutil
 
@@ -165,12 +191,7 @@ def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small
 
     from drumlig.analyse.per_run import analyse_run
 
-    bench = Path(__file__).resolve().parents[1] / "bench"
-    monkeypatch.syspath_prepend(str(bench))
-    spec = importlib.util.spec_from_file_location("fidelity_map", bench / "fidelity_map.py")
-    fmap = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "fidelity_map", fmap)
-    spec.loader.exec_module(fmap)
+    fmap = _fidelity_map(monkeypatch)
     job = fmap.plan()[0]
     folder = fmap.folder_of(tmp_path / "study", job)
     shutil.copytree(small_run, folder)
