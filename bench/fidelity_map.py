@@ -47,7 +47,7 @@ scene, record, stability report, profiles, zones, regime and CPU, about 50 kB a 
 which ``table`` and ``figure`` read the runs whose folders are gone.
 
 ``run`` takes the jobs in the order of :func:`plan` (point by point: two draft seeds and the
-reference, and the second reference seed where there is one; the dt check last), renders what is missing, runs what is not done
+reference, and the second reference seed or the dt check where there is one; ``fast`` last), renders what is missing, runs what is not done
 (resuming interrupted runs), analyses what is not analysed and skips the rest, so it can be
 stopped and started again. Every attempt's CPU time (``wait4`` of ``drumlig run`` and of
 ``drumlig analyse``, children included) goes to ``RUNS_DIR/ledger.json``.
@@ -125,15 +125,17 @@ class Job:
 def plan() -> list[Job]:
     """Every run of the study, most needed first: point by point, both draft seeds and the
     reference (so that each finished point gives an error with its seed spread, and a study cut
-    short still has whole points); the second reference seeds as soon as their point is whole
-    (the floor of every error, and the two-seed check of the count-trimmed fill); then the dt
-    check; then ``fast`` (the full drum at the draft's step) at every point, one seed."""
+    short still has whole points); the second reference seeds and the dt check as soon as their
+    point is whole (the floor of every error and the two-seed check of the count-trimmed fill;
+    dt 0.05 against 0.1); then ``fast`` (the full drum at the draft's step) at every point, one
+    seed."""
     jobs = []
     for p in POINTS:
         jobs += [Job(p, "draft", s) for s in SEEDS] + [Job(p, REFERENCE, SEEDS[0])]
         if p.name in REFERENCE_SEED_POINTS:
             jobs.append(Job(p, REFERENCE, SEEDS[1]))
-    jobs.append(Job(POINTS_BY_NAME[DT_CHECK_POINT], "paper", SEEDS[0]))
+        if p.name == DT_CHECK_POINT:
+            jobs.append(Job(p, "paper", SEEDS[0]))
     jobs += [Job(p, "fast", SEEDS[0]) for p in POINTS]
     return jobs
 
