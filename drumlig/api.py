@@ -29,7 +29,7 @@ from drumlig.analyse.study import analyse_runs
 from drumlig.engine import ENGINE_ENV, engine_version, find_engine
 from drumlig.errors import ConfigError, EngineError
 from drumlig.layout import default_mesh_cache, is_run_folder
-from drumlig.render.fidelity import FIDELITIES
+from drumlig.render.fidelity import FIDELITIES, measured_worst_case
 from drumlig.render.folder import render_run
 from drumlig.render.scene import environment_versions
 from drumlig.run.campaign import CampaignResult, check_cores, run_many
@@ -92,7 +92,7 @@ def describe_environment() -> dict[str, Any]:
         "mpirun": mpirun or "not found (runs with --np 1 only)",
         "cores": os.cpu_count() or 1,
         "mesh cache": f"{cache} ({len(list(cache.glob('*.stl'))) if cache.is_dir() else 0} meshes)",
-        "fidelity presets": {f.name: f"{f.summary} -- {f.measured}" for f in FIDELITIES.values()},
+        "fidelity presets": {f.name: f"{f.summary}; {measured_worst_case(f.name).removeprefix(f'fidelity {f.name}: ')}" for f in FIDELITIES.values()},
     }
 
 

@@ -72,4 +72,9 @@ def test_info_names_the_engine_and_the_presets(capsys, system_engine):
     main(["info"])
     out = capsys.readouterr().out
     assert f"engine: {system_engine}" in out and "FAKE LIGGGHTS" in out
-    assert "draft:" in out and "standard:" in out and "paper:" in out and "cores:" in out
+    assert "draft:" in out and "fast:" in out and "standard:" in out and "paper:" in out and "cores:" in out
+    # each preset with what the validation map measured of it (or that it has not been measured)
+    from drumlig.render.fidelity import measured_worst_case
+
+    draft = next(line for line in out.splitlines() if line.strip().startswith("draft:"))
+    assert measured_worst_case("draft").removeprefix("fidelity draft: ") in draft

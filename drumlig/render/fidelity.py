@@ -42,9 +42,8 @@ class Fidelity:
     name : str
         What ``--fidelity`` takes.
     summary : str
-        One line: what it is for.
-    measured : str
-        Its measured error and cost against the reference (``docs/fidelity.md``).
+        One line: what it is for. What it was measured to cost and lose is
+        :func:`measured_worst_case`, from the validation map.
     drum_diameters : float or None
         Shorten the drum to this many mean bead diameters (never lengthen it): the preset is
         then the same for the paper's scene and for a smaller one.
@@ -56,7 +55,6 @@ class Fidelity:
 
     name: str
     summary: str
-    measured: str
     drum_diameters: float | None = None
     max_revolutions: float | None = None
     geometry: Mapping[str, Any] = field(default_factory=dict)
@@ -79,7 +77,6 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
             "draft",
             "regime maps and trends: a periodic slab 5 diameters thick with rolling resistance 0.1, "
             "dt 0.2 t_c, 3 revolutions",
-            "measured: see docs/fidelity.md",
             drum_diameters=5.0,
             max_revolutions=3.0,
             geometry={"ends": "periodic"},
@@ -89,7 +86,6 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
             "fast",
             "the full drum with end plates at a coarser step: dt 0.2 t_c, no rolling resistance, "
             "3 revolutions (1 transient)",
-            "measured: see docs/fidelity.md",
             max_revolutions=3.0,
             geometry={"ends": "plates"},
             numerics={"dt_fraction": 0.2, "rolling_friction": 0.0},
@@ -98,13 +94,11 @@ FIDELITIES: Mapping[str, Fidelity] = MappingProxyType({
             "standard",
             "no change: the scene's own values (the defaults: full drum with plates, dt 0.1 t_c, "
             "4 revolutions)",
-            "measured: see docs/fidelity.md",
         ),
         Fidelity(
             "paper",
             "the one-point study's reference, and the map's check of standard's step: dt 0.05 t_c "
             "and 72 ring dumps per revolution (on the default full drum with plates, 4 revolutions)",
-            "measured: see docs/fidelity.md",
             numerics={"dt_fraction": 0.05},
             output={"ring_dumps_per_revolution": 72},
         ),
