@@ -33,7 +33,7 @@ Usage::
     python bench/fidelity_map.py run    RUNS_DIR [--jobs 1] [--np 1] [--only PATTERN]
     python bench/fidelity_map.py table  RUNS_DIR [--docs docs/fidelity-map]
     python bench/fidelity_map.py figure RUNS_DIR [--docs docs/fidelity-map]
-    python bench/fidelity_map.py plan
+    python bench/fidelity_map.py plan   [RUNS_DIR]
 
 The reference profile of a point is the bin-wise mean over its reference seeds; the
 ``standard`` rows give each seed's error against that mean, ``ref_seed_*_err`` the error of one
@@ -268,8 +268,15 @@ def cmd_run(args: argparse.Namespace) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> None:
+    """The jobs in run order; with a study folder, each job's state (run folder, else archive)."""
     for j in plan():
-        print(f"{j.name:40s} {j.point.why}")
+        state = ""
+        if args.root is not None:
+            folder = folder_of(args.root, j)
+            state = run_state(folder) if folder.exists() else "pending"
+            if state != "done" and (ARCHIVE / j.name / CPU_FILE).is_file():
+                state = "done (archived)"
+        print(f"{j.name:40s} {state:16s} {j.point.why}")
 
 
 # -- the table -----------------------------------------------------------------------------------
@@ -607,7 +614,9 @@ def main(argv: list[str] | None = None) -> None:
             p.add_argument("--package", action="store_true",
                            help="also write drumlig/render/fidelity_measured.json (what render --fidelity prints)")
         p.set_defaults(func=func)
-    sub.add_parser("plan", help="list the jobs in run order").set_defaults(func=cmd_plan)
+    p_plan = sub.add_parser("plan", help="list the jobs in run order (with ROOT: and their state)")
+    p_plan.add_argument("root", type=Path, nargs="?", help="folder of the study's runs")
+    p_plan.set_defaults(func=cmd_plan)
     args = parser.parse_args(argv)
     args.func(args)
 
