@@ -14,13 +14,15 @@ Usage::
     python bench/archive.py RUN [RUN ...] --to docs/fidelity-map/archive
 
 Only analysed runs are archived (exit 2 names the first that is not); an archive already there
-is replaced file by file.
+is replaced file by file. Paths of the machine that ran it (the run folder, its working
+directory) are written as ``RUNS/<folder name>``: an archive in git names no path of one machine;
+system paths (``/usr/...``: the engine) are kept.
 """
 
 from __future__ import annotations
 
 import argparse
-import shutil
+import re
 import sys
 from pathlib import Path
 
@@ -33,6 +35,15 @@ OPTIONAL = ("status.json", "stability.json", "analysis/ring_per_revolution.csv",
 def is_archivable(folder: Path) -> bool:
     """Whether ``folder`` is an analysed run (or an archive of one)."""
     return all((folder / name).is_file() for name in REQUIRED)
+
+
+#: A quoted absolute path outside the system's own folders (JSON and TOML strings).
+_LOCAL_PATH = re.compile(r'"/(?!usr/|bin/|etc/)[^"\n]*"')
+
+
+def machine_neutral(text: str, run_name: str) -> str:
+    """``text`` with every quoted absolute path of this machine written ``"RUNS/<run_name>"``."""
+    return _LOCAL_PATH.sub(f'"RUNS/{run_name}"', text)
 
 
 def archive_run(folder: Path, to: Path, extra: dict[str, str] | None = None) -> Path:
@@ -63,7 +74,7 @@ def archive_run(folder: Path, to: Path, extra: dict[str, str] | None = None) -> 
         src = folder / name
         if src.is_file():
             (dest / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src, dest / name)
+            (dest / name).write_text(machine_neutral(src.read_text(), folder.name))
     for name, text in (extra or {}).items():
         (dest / name).write_text(text)
     return dest

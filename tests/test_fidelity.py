@@ -196,7 +196,7 @@ def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small
     folder = fmap.folder_of(tmp_path / "study", job)
     shutil.copytree(small_run, folder)
     analyse_run(folder, force=True)
-    (folder / "status.json").write_text(json.dumps({"state": "done", "cpu_time_s": 12.5, "np": 1}))
+    (folder / "status.json").write_text(json.dumps({"state": "done", "cpu_time_s": 12.5, "np": 1, "cwd": str(folder)}))
     archive = tmp_path / "archive"
 
     live = fmap.load_run(tmp_path / "study", job, archive, keep=True)
@@ -206,5 +206,9 @@ def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small
     assert kept is not None and kept["cpu_run"] == live["cpu_run"] == 12.5
     pd.testing.assert_frame_equal(kept["profile"], live["profile"])
     assert kept["regime"] == live["regime"] and kept["zones"] == live["zones"]
-    assert sum(f.stat().st_size for f in (archive / job.name).rglob("*") if f.is_file()) < 100_000
+    kept_files = [f for f in (archive / job.name).rglob("*") if f.is_file()]
+    assert sum(f.stat().st_size for f in kept_files) < 100_000
+    # the archive names no path of the machine that ran it
+    assert not any(str(tmp_path) in f.read_text() for f in kept_files)
+    assert "RUNS/" + job.name in (archive / job.name / "status.json").read_text()
     assert fmap.load_run(tmp_path / "study", job, tmp_path / "elsewhere") is None
