@@ -406,8 +406,9 @@ def table(root: Path, archive: Path | None = ARCHIVE, keep: bool = False) -> tup
     cp = _compare_profiles()
     runs, summary = [], []
     for point in POINTS:
-        refs = [(j, d) for j in plan() if j.point == point and j.preset == REFERENCE
-                for d in [load_run(root, j, archive, keep)] if d is not None]
+        # each finished job read (and archived) once
+        loaded = {j: d for j in plan() if j.point == point for d in [load_run(root, j, archive, keep)] if d is not None}
+        refs = [(j, d) for j, d in loaded.items() if j.preset == REFERENCE]
         if not refs:
             print(f"{point.name}: no reference yet, left out", file=sys.stderr)
             continue
@@ -423,10 +424,7 @@ def table(root: Path, archive: Path | None = ARCHIVE, keep: bool = False) -> tup
             floor.update({"ref_seed_speed_err": cp.rel_l2(b, a, "speed_scaled", MIN_COUNT)["err"],
                           "ref_seed_packing_err": cp.rel_l2(b, a, "packing", MIN_COUNT)["err"]})
         presets: dict[str, list[dict]] = {}
-        for job in (j for j in plan() if j.point == point):
-            data = load_run(root, job, archive, keep)
-            if data is None:
-                continue
+        for job, data in loaded.items():
             row = run_row(point, job, data, ref_profile, ref_cpu)
             runs.append(row)
             presets.setdefault(job.preset, []).append(row)
