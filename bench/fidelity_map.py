@@ -217,8 +217,16 @@ def render(root: Path, job: Job) -> Path:
     return folder
 
 
+def is_archived(job: Job) -> bool:
+    """Whether ``table`` archived the job's finished run (it is then done, folder or not)."""
+    return (ARCHIVE / job.name / CPU_FILE).is_file()
+
+
 def do_job(root: Path, job: Job, np: int) -> str:
-    """Render, run (or resume) and analyse one job; what is done already is skipped."""
+    """Render, run (or resume) and analyse one job; what is done already is skipped, and so is
+    a job whose finished run the archive holds (its folder lost with a disk)."""
+    if not folder_of(root, job).exists() and is_archived(job):
+        return "done (archived)"
     folder = render(root, job)
     state = run_state(folder)
     if state == "failed":
@@ -274,7 +282,7 @@ def cmd_plan(args: argparse.Namespace) -> None:
         if args.root is not None:
             folder = folder_of(args.root, j)
             state = run_state(folder) if folder.exists() else "pending"
-            if state != "done" and (ARCHIVE / j.name / CPU_FILE).is_file():
+            if state != "done" and is_archived(j):
                 state = "done (archived)"
         print(f"{j.name:40s} {state:16s} {j.point.why}")
 

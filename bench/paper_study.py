@@ -12,6 +12,8 @@ paper's figures and a table of the paper's claims with computed verdicts. See
 Subcommands::
 
     plan [--write GRID]                   the grid (112 points), the commands; --write the grid file
+    pending [SRC] [--first N] [--write GRID]
+                                          the stage-1 points SRC has no call for, most wanted first
     extend SUMMARY [--write GRID]         stage 2: beta 3, 4 where MU has not appeared by beta 2
     rerun-uncertain SUMMARY [--write GRID] [--fidelity NAME]
                                           the points whose regime call is uncertain, at a second seed
@@ -52,10 +54,12 @@ from drumlig.files import write_atomic, write_csv_atomic
 
 # ----------------------------------------------------------------------------------- the plan
 
-#: The fidelity preset of the campaign. **Provisional**: the fidelity-map issue decides it; this
-#: is the one name to change (then rewrite the grid file: ``plan --write``; the preset is a
-#: ``drumlig sweep --fidelity`` option, not part of the grid file).
-PRESET = "draft"
+#: The fidelity preset of the campaign: ``fast``, the one preset the fidelity map
+#: (docs/fidelity.md) found within the reference's noise at every point it measured, at 2-3x
+#: less CPU. The draft is 7-10x cheaper but misses the bounds (up to 19 % speed, 46 % packing)
+#: and moves the Biflow/Monoflow-down boundary. The preset is a ``drumlig sweep --fidelity``
+#: option, not part of the grid file.
+PRESET = "fast"
 
 RPMS = (10.0, 20.0, 30.0, 40.0)
 CONFIGS = {"C0": 10 / 3, "C1": 5.0, "C2": 10.0, "C3": 15.0}  # as drumlig.render.choices.CONFIGS
@@ -136,7 +140,9 @@ Render and run (resumable; the preset is a sweep option, PRESET in bench/paper_s
   drumlig sweep --grid bench/paper_study_grid.toml --fidelity {PRESET} --out runs/
   drumlig run runs/ --jobs 2 --np 1
   drumlig analyse runs/
-Preset '{PRESET}' is provisional: the fidelity-map issue decides the preset of the campaign.
+Preset '{PRESET}': the one the fidelity map validated (docs/fidelity.md).
+After a lost disk, render only what the committed summary lacks:
+  python bench/paper_study.py pending docs/paper-study/data/summary.csv --write runs/pending.toml
 Stage 2 (beta 3, 4 where MU has not appeared by beta 2): python bench/paper_study.py extend runs/"""
 
 
@@ -339,31 +345,64 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
 
 def collect(runs: Path, out: Path) -> dict[str, Any]:
     """summary.csv (the study summary with seed, fidelity and CPU per run) and profiles.csv of the
-    finished runs, into ``out`` (written atomically): the campaign's state, small enough to commit."""
+    finished runs, into ``out`` (written atomically): the campaign's state, small enough to commit.
+
+    What ``out`` already holds is the record and is kept: a run the folder no longer has (a
+    session's disk lost, a campaign split over machines) stays as collected before, and a run
+    the folder has again without a call (rendered anew, not yet run) does not replace a row that
+    has one. Every other run of the folder replaces its old row."""
     # every fidelity is kept: a collected table is the record; its readers choose
     if not (runs / "summary.csv").is_file():
         raise SystemExit(f"{runs} has no summary.csv: run `drumlig analyse {runs}` first")
     full = pd.read_csv(runs / "summary.csv")
-    extra = [read_run_folder(runs / str(r))[0] for r in full["run"]]
+    folders = {str(r): read_run_folder(runs / str(r)) for r in full["run"]}
     for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s"):
-        full[col] = [e.get(col) for e in extra]
+        full[col] = [folders[str(r)][0].get(col) for r in full["run"]]
     full["path"] = [f"RUNS/{r}" for r in full["run"]]  # no path of the machine it ran on
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv_atomic(full, out / "summary.csv")
     profs = []
     for r in full["run"]:
-        _, p = read_run_folder(runs / str(r))
+        p = folders[str(r)][1]
         if p is not None:
             keep = [c for c in PROFILE_COLUMNS if c in p.columns]
             profs.append(p[keep].assign(run=r))
     table = pd.concat(profs, ignore_index=True) if profs else pd.DataFrame(columns=["run"] + PROFILE_COLUMNS)
+    full, table, carried = _merge_record(full, table, out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv_atomic(full, out / "summary.csv")
     write_csv_atomic(table[["run"] + [c for c in table.columns if c != "run"]], out / "profiles.csv")
     called = full["status"].isin(["analysed", "cached"]).sum() if "status" in full else 0
-    info = {"runs": int(len(full)), "analysed": int(called), "profiles": int(len(profs)),
+    info = {"runs": int(len(full)), "analysed": int(called), "profiles": int(table["run"].nunique()),
+            "carried_from_record": carried,
             "cpu_s": float(np.nansum(pd.to_numeric(full["cpu_s"], errors="coerce"))),
             "fidelities": sorted(full["fidelity"].dropna().astype(str).unique().tolist())}
     write_atomic(out / "collected.json", json.dumps(info, indent=2) + "\n")
     return info
+
+
+def _has_call(summary: pd.DataFrame) -> pd.Series:
+    return summary["status"].isin(["analysed", "cached"]) if "status" in summary else pd.Series(False, index=summary.index)
+
+
+def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+    """``new`` (summary rows of a folder of runs) and its ``profiles`` laid over the record
+    already collected in ``out``; returns both merged and how many old rows were carried."""
+    old_path = out / "summary.csv"
+    if not old_path.is_file():
+        return new, profiles, 0
+    old = pd.read_csv(old_path)
+    old_called = set(old.loc[_has_call(old), "run"].astype(str))
+    new_called = set(new.loc[_has_call(new), "run"].astype(str))
+    # an old row goes only when the folder brings that run back with as much: a call, or no call against none
+    replaced = {r for r in new["run"].astype(str) if r in new_called or r not in old_called}
+    keep_old = old[~old["run"].astype(str).isin(replaced)]
+    new = new[new["run"].astype(str).isin(replaced)]
+    merged = pd.concat([keep_old, new], ignore_index=True).sort_values("run", kind="stable")
+    old_prof_path = out / "profiles.csv"
+    if old_prof_path.is_file():
+        old_prof = pd.read_csv(old_prof_path)
+        profiles = pd.concat([old_prof[~old_prof["run"].astype(str).isin(replaced)],
+                              profiles[profiles["run"].astype(str).isin(replaced)]], ignore_index=True)
+    return merged.reset_index(drop=True), profiles, int(len(keep_old))
 
 
 # ----------------------------------------------------------------------------------- stages 2, 3
@@ -403,6 +442,34 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
             lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo) or '(already there)'}"
                          + (f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""))
     return tables, lines
+
+
+#: The order in which the campaign's points are worth having, for a campaign that runs over
+#: several sessions: the C2 columns first (Fig. 3's C2 panel and Figs. 4-9), then C1 and C3 at
+#: 20 rpm (Fig. 10), then the rest of Fig. 3; inside each, the betas of the profile figures
+#: (1, 0.5, 0) before the others, and the cheaper (faster) drum speeds first.
+PRIORITY_BETAS = (1.0, 0.5, 0.0, 1.5, -0.5, 2.0, -1.0)
+
+
+def _priority(t: dict[str, Any]) -> tuple:
+    config, rpm, beta = t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]
+    group = 0 if config == "C2" else 1 if (config in ("C1", "C3") and math.isclose(rpm, 20.0)) else 2
+    b = PRIORITY_BETAS.index(beta) if beta in PRIORITY_BETAS else len(PRIORITY_BETAS)
+    return (group, b, -rpm, list(CONFIGS).index(config))
+
+
+def pending_points(summary: pd.DataFrame | None) -> list[dict[str, Any]]:
+    """The stage-1 points without a call in ``summary`` (None: all of them), most wanted first
+    (:data:`PRIORITY_BETAS`): what a session renders next when the runs of an earlier one are
+    gone but its collected summary is committed."""
+    have: set[tuple] = set()
+    if summary is not None:
+        df = _normalise(summary) if "has_call" not in summary.columns else summary
+        called = df[df["has_call"]]
+        have = {(c, round(r, 3), round(b, 3)) for c, r, b in zip(called["config"], called["rpm"], called["beta"])}
+    todo = [t for t in plan_points()
+            if (t["geometry"]["config"], round(t["motion"]["rpm"], 3), round(t["fill"]["beta"], 3)) not in have]
+    return sorted(todo, key=_priority)
 
 
 def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[list[dict[str, Any]], list[str]]:
@@ -1228,12 +1295,13 @@ FIGURES: dict[str, Callable[..., FigureResult]] = {
 #: Why a boundary may sit elsewhere than in the paper: each cause is one change to the campaign's
 #: scene, run on the columns where the paper's boundaries lie. The baseline is the campaign itself.
 CAUSES: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
-    "plates": ("end plates instead of the periodic slab", {"geometry": {"ends": "plates"}}),
+    "slab": ("a periodic slab 5 bead diameters thick (the draft's) instead of the full drum with end plates",
+             {"geometry": {"ends": "periodic", "drum_length": 0.04}}),
     "minangle": ("friction mixing rule: Yade's min angle instead of the mean", {"numerics": {"mixing_rule": "min_angle"}}),
     "wall05": ("wall friction 0.5 instead of the paper's 0.8", {"wall": {"friction": 0.5}}),
-    "length": ("the paper's drum length 0.16 m instead of the preset's slab", {"geometry": {"drum_length": 0.16}}),
-    "rolling0": ("no rolling resistance (the draft preset adds 0.1; the paper has none)",
-                 {"numerics": {"rolling_friction": 0.0}}),
+    "length": ("half the paper's drum length (0.08 m, end plates) instead of 0.16 m", {"geometry": {"drum_length": 0.08}}),
+    "rolling01": ("rolling resistance 0.1 (the draft's) instead of none (the paper's)",
+                  {"numerics": {"rolling_friction": 0.1}}),
     "fr": ("the Froude numbers the paper's Figs. 7-9 quote (0.134, 0.274) instead of the grid's", {}),
 }
 CAUSE_CONFIGS = ("C1", "C2")
@@ -1351,6 +1419,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--write", help="grid file to write")
     p.add_argument("--seed", type=int, default=SECOND_SEED)
     p.add_argument("--at-fidelity", help="print the command for a higher-fidelity rerun instead (a preset name)")
+    p = sub.add_parser("pending", help="the stage-1 points still without a call, most wanted first")
+    p.add_argument("src", nargs="?", help="collected summary.csv or folder of runs (none: the whole plan)")
+    p.add_argument("--first", type=int, help="only the N most wanted")
+    p.add_argument("--write", help="grid file to write")
     p = sub.add_parser("progress", help="what is done and pending, and the CPU so far")
     src_args(p)
     p.add_argument("--out", help="markdown file to write")
@@ -1377,7 +1449,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for t in tables:
             print(f"{t['geometry']['config']}  {t['motion']['rpm']:4g} rpm  Fr {froude(t['motion']['rpm']):.4f}  "
                   f"beta {t['fill']['beta']:+g}")
-        print(f"{len(tables)} points; preset {PRESET} (provisional: the fidelity-map issue decides it)")
+        print(f"{len(tables)} points; preset {PRESET} (validated by the fidelity map: docs/fidelity.md)")
         print(f"  {sweep_command('bench/paper_study_grid.toml')} [--dry-run: CPU estimate]\n"
               f"  drumlig run {RUNS} --jobs 2 --np 1\n  drumlig analyse {RUNS}")
         _write_grid(a.write, tables, _plan_header())
@@ -1399,6 +1471,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"  higher fidelity: {sweep_command(a.write or 'GRID', 'runs-' + a.at_fidelity + '/', a.at_fidelity)}")
             else:
                 print(f"  {sweep_command(a.write or 'GRID')} && drumlig run {RUNS} --jobs 2 --np 1 && drumlig analyse {RUNS}")
+        _write_grid(a.write, tables, header)
+        return 0
+    if a.cmd == "pending":
+        summary = load_study(a.src, one_fidelity=False).summary if a.src else None
+        tables = pending_points(summary)
+        total = len(tables)
+        tables = tables[: a.first] if a.first is not None else tables
+        for t in tables:
+            print(f"{t['geometry']['config']}  {t['motion']['rpm']:4g} rpm  beta {t['fill']['beta']:+g}")
+        print(f"{len(tables)} of the {total} stage-1 point(s) without a call"
+              + (f" ({Path(a.src).name})" if a.src else ""))
+        header = (f"The paper's study: {len(tables)} of the {total} stage-1 points without a call in "
+                  f"{Path(a.src).name if a.src else 'nothing yet'}, most wanted first.\n"
+                  "Written by `python bench/paper_study.py pending`.\n"
+                  f"  {sweep_command('THIS_FILE')}\n  drumlig run {RUNS} --jobs 2 --np 1")
         _write_grid(a.write, tables, header)
         return 0
     if a.cmd == "progress":

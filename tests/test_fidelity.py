@@ -212,3 +212,7 @@ def test_the_map_reads_a_run_back_from_its_archive_when_the_folder_is_gone(small
     assert not any(str(tmp_path) in f.read_text() for f in kept_files)
     assert "RUNS/" + job.name in (archive / job.name / "status.json").read_text()
     assert fmap.load_run(tmp_path / "study", job, tmp_path / "elsewhere") is None
+    # and the runner does not run it again: a lost folder whose run is archived is done
+    monkeypatch.setattr(fmap, "ARCHIVE", archive)
+    assert fmap.do_job(tmp_path / "study", job, 1) == "done (archived)"
+    assert not folder.exists()

@@ -210,11 +210,11 @@ def test_committed_causes_file_is_the_plan():
 
 def test_cause_shift(tmp_path):
     base = [row(config="C2", beta=b, regime="MU" if b >= 2 else "BF") for b in ps.BETAS]
-    cause = [row(config="C2", beta=b, regime="MU" if b >= 1 else "BF", run=f"cause-plates_C2_rpm20_b{b:.2f}")
+    cause = [row(config="C2", beta=b, regime="MU" if b >= 1 else "BF", run=f"cause-slab_C2_rpm20_b{b:.2f}")
              for b in ps.BETAS]
     shifts = ps.cause_shifts(study_of(cause, tmp_path, name="c.csv"), study_of(base, tmp_path, name="b.csv"))
     r = shifts[shifts["boundary"] == "BF|MU"].iloc[0]
-    assert r["cause"] == "plates" and r["shift"] == pytest.approx(-1.0) and r["verdict"] == "shifts"
+    assert r["cause"] == "slab" and r["shift"] == pytest.approx(-1.0) and r["verdict"] == "shifts"
 
 
 # ------------------------------------------------------------------------------ figures
@@ -289,6 +289,54 @@ def test_collect_reads_run_folders(tmp_path):
     s = ps.load_study(tmp_path / "out" / "summary.csv")
     assert s.profiles is not None and len(s.profiles) == 20
     assert ps.fig4(s, tmp_path / "figs").files
+
+
+def _fake_run(runs, name, src, cpu):
+    run = runs / name
+    (run / "analysis").mkdir(parents=True)
+    (run / "scene.toml").write_text((src / "scene.toml").read_text())
+    (run / "analysis" / "ring_profile.csv").write_text((src / "ring_profile.csv").read_text())
+    (run / "status.json").write_text(f'{{"state": "done", "cpu_time_s": {cpu}}}')
+
+
+def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
+    """A second session's folder of runs (the first one's disk lost) adds to the committed record:
+    runs no longer on disk stay, a run rendered anew but not yet run does not erase its call."""
+    src = ROOT / "docs" / "results" / "C2_rpm20_b0.50"
+    out = tmp_path / "out"
+    first = tmp_path / "first"
+    _fake_run(first, "C2_fr0.089_b0.50", src, 100.0)
+    _fake_run(first, "C2_fr0.089_b1.00", src, 200.0)
+    pd.DataFrame([row(run="C2_fr0.089_b0.50", beta=0.5), row(run="C2_fr0.089_b1.00", beta=1.0)]).drop(
+        columns=["seed"]).to_csv(first / "summary.csv", index=False)
+    ps.collect(first, out)
+    second = tmp_path / "second"
+    _fake_run(second, "C2_fr0.358_b0.50", src, 50.0)
+    (second / "C2_fr0.089_b1.00" / "analysis").mkdir(parents=True)  # rendered again, not run
+    (second / "C2_fr0.089_b1.00" / "scene.toml").write_text((src / "scene.toml").read_text())
+    pd.DataFrame([row(run="C2_fr0.358_b0.50", rpm=40.0, beta=0.5),
+                  dict(row(run="C2_fr0.089_b1.00", beta=1.0), status="skipped", regime=None)]).drop(
+        columns=["seed"]).to_csv(second / "summary.csv", index=False)
+    info = ps.collect(second, out)
+    got = pd.read_csv(out / "summary.csv").set_index("run")
+    assert sorted(got.index) == ["C2_fr0.089_b0.50", "C2_fr0.089_b1.00", "C2_fr0.358_b0.50"]
+    assert got.loc["C2_fr0.089_b1.00", "status"] == "analysed" and got.loc["C2_fr0.089_b1.00", "cpu_s"] == 200.0
+    assert info["carried_from_record"] == 2 and info["cpu_s"] == pytest.approx(350.0)
+    prof = pd.read_csv(out / "profiles.csv")
+    assert prof.groupby("run").size().to_dict() == {r: 20 for r in got.index}
+    # and the points it lacks are what a session renders next
+    todo = ps.pending_points(pd.read_csv(out / "summary.csv"))
+    have = {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in todo}
+    assert len(todo) == 109 and ("C2", 40.0, 0.5) not in have and ("C2", 10.0, 0.5) in have
+
+
+def test_pending_points_come_most_wanted_first():
+    todo = ps.pending_points(None)
+    assert len(todo) == len(ps.plan_points())
+    first = [(t["geometry"]["config"], t["fill"]["beta"]) for t in todo[:12]]
+    assert set(first) == {("C2", b) for b in (1.0, 0.5, 0.0)}  # Figs. 4-9 before the rest
+    groups = [t["geometry"]["config"] for t in todo[28:42]]
+    assert set(groups) == {"C1", "C3"} and all(t["motion"]["rpm"] == 20.0 for t in todo[28:42])  # Fig. 10
 
 
 def test_progress_counts_the_plan(tmp_path):
