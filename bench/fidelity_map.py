@@ -38,8 +38,8 @@ Usage::
 The reference profile of a point is the bin-wise mean over its reference seeds; the
 ``standard`` rows give each seed's error against that mean, ``ref_seed_*_err`` the error of one
 reference seed against the other and ``ref_rev_*_spread`` the reference's revolution-to-revolution
-spread (the floors: an error below either, or below the preset's own seed spread, is "no
-measurable difference", column ``*_measurable``). ``table`` writes ``runs.csv``
+spread (the floors: an error below either, or below the preset's own seed spread or revolution
+spread, is "no measurable difference", column ``*_measurable``). ``table`` writes ``runs.csv``
 (one row per run) and ``map.csv`` (one row per point and preset: means over seeds and their
 sample standard deviations, CPU ratio to the reference, regime agreement), and archives every
 finished run's small results under ``docs/fidelity-map/archive/`` (``bench/archive.py``: the
@@ -398,9 +398,11 @@ def summary_row(rows: list[dict], ref_cpu: float, ref_regime: str, floor: dict) 
     out["regime_agrees"] = all(r["regime"] == ref_regime for r in rows)
     out.update(floor)
     for key in ("speed", "packing"):
-        # the largest of the preset's own seed spread, the reference's seed difference and its
-        # revolution spread, where known
-        floors = [v for v in (out[f"{key}_err_spread"], floor.get(f"ref_seed_{key}_err", math.nan),
+        # the largest of the preset's own seed spread and revolution spread, the reference's
+        # seed difference and its revolution spread, where known: a difference either run's
+        # own revolutions show is no difference between the two
+        floors = [v for v in (out[f"{key}_err_spread"], out[f"{key}_rev_spread"],
+                              floor.get(f"ref_seed_{key}_err", math.nan),
                               floor.get(f"ref_rev_{key}_spread", math.nan)) if math.isfinite(v)]
         err = out[f"{key}_err"]
         out[f"{key}_measurable"] = bool(err > max(floors)) if floors else ""
@@ -490,8 +492,8 @@ def markdown(summary: list[dict]) -> str:
     """The map as a Markdown table: one row per point and preset (``docs/fidelity-map/map.md``).
 
     Errors are seed means +- their seed-to-seed spread, in per cent, with the runs' own
-    revolution-to-revolution spread beside them; "not measurable" marks an error below the
-    larger of its seed spread and the reference's seed-to-seed difference."""
+    revolution-to-revolution spread beside them; "not measurable" marks an error below a floor:
+    its own seed or revolution spread, the reference's seed difference or revolution spread."""
     head = ("| point | preset | seeds | CPU core-s | x less CPU | speed error (rev. spread) | packing error (rev. spread) "
             "| zone I peak (deg) | zone II peak (deg) | zone III deg | call (reference's) |\n|" + "---|" * 11 + "\n")
     lines = []
@@ -518,6 +520,11 @@ def _finite(v) -> float | None:
     return round(float(v), 4) if v is not None and math.isfinite(v) else None
 
 
+def _beyond_noise(rows: list[dict], key: str) -> int | None:
+    flags = [r.get(f"{key}_measurable") for r in rows]
+    return sum(flags) if all(isinstance(f, bool) for f in flags) else None
+
+
 def measured(summary: list[dict]) -> dict:
     """Each preset's worst case over the points measured, for the package's measured file."""
     presets = {}
@@ -542,6 +549,10 @@ def measured(summary: list[dict]) -> dict:
             "packing_point": wp["point"],
             "cpu_ratio_min": _finite(min(ratios, default=math.nan)), "cpu_ratio_max": _finite(max(ratios, default=math.nan)),
             "regime_agrees": sum(bool(r["regime_agrees"]) for r in rows),
+            # at how many points the error stands above its floors (the rest: no measurable
+            # difference); unknown where a point had no floor to judge by
+            "speed_beyond_noise": _beyond_noise(rows, "speed"),
+            "packing_beyond_noise": _beyond_noise(rows, "packing"),
         }
     for entry in presets.values():
         for k, v in entry.items():

@@ -94,6 +94,10 @@ def test_render_prints_the_measured_worst_case_of_its_preset(monkeypatch):
     assert "spread n/a" in line and "7.9-12.4x" in line and "2/3" in line
     assert "reference" in fid.measured_worst_case("standard") and "n/a" in fid.measured_worst_case("standard")
     assert "not measured" in fid.measured_worst_case("paper")
+    table["presets"]["draft"].update(speed_beyond_noise=3, packing_beyond_noise=2)
+    assert "beyond the noise at 3 (speed) and 2 (packing) of 3 points" in fid.measured_worst_case("draft")
+    table["presets"]["draft"].update(speed_beyond_noise=0, packing_beyond_noise=0)
+    assert "no measurable difference at any point" in fid.measured_worst_case("draft")
 
 
 def _fidelity_map(monkeypatch):
@@ -127,6 +131,10 @@ def test_an_error_below_any_floor_is_not_measurable(monkeypatch):
     assert far["speed_measurable"] is True  # 0.11 against a seed spread of 0.014
     assert two["cpu_ratio"] == 4.0 and two["regime_agrees"] is True
     assert "not measurable" in fmap.markdown([one]) and "4.0" in fmap.markdown([two])
+    # and so does the run's own revolution spread: 0.02 below its 0.025, above the reference's 0.016
+    noisy = fmap.summary_row([dict(seed(0.020, 0.030), speed_rev_spread=0.025)], 400.0, "BF", floor)
+    quiet = fmap.summary_row([dict(seed(0.020, 0.030), speed_rev_spread=0.010)], 400.0, "BF", floor)
+    assert noisy["speed_measurable"] is False and quiet["speed_measurable"] is True
 
 
 def test_the_bench_writes_what_render_reads(tmp_path, monkeypatch):

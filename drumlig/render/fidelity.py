@@ -204,6 +204,16 @@ def measured_worst_case(name: str) -> str:
                 f"every error: speed {_g(entry['speed_floor'])}, packing {_g(entry['packing_floor'])})")
     return (f"fidelity {name}: measured worst case over {of}: speed profile error {_g(entry['speed_err'])} "
             f"(seed spread {_g(entry['speed_spread'], 2)}, at {entry['speed_point']}), packing "
-            f"{_g(entry['packing_err'])} (spread {_g(entry['packing_spread'], 2)}, at {entry['packing_point']}); "
-            f"CPU {_ratio_range(entry['cpu_ratio_min'], entry['cpu_ratio_max'])}x less than the reference; regime "
-            f"agrees at {entry['regime_agrees']}/{entry['points']} (docs/fidelity.md)")
+            f"{_g(entry['packing_err'])} (spread {_g(entry['packing_spread'], 2)}, at {entry['packing_point']})"
+            f"{_beyond_noise(entry)}; CPU {_ratio_range(entry['cpu_ratio_min'], entry['cpu_ratio_max'])}x less than "
+            f"the reference; regime agrees at {entry['regime_agrees']}/{entry['points']} (docs/fidelity.md)")
+
+
+def _beyond_noise(entry: dict) -> str:
+    """How often the errors stood above their noise floors (seed and revolution spreads)."""
+    speed, packing = entry.get("speed_beyond_noise"), entry.get("packing_beyond_noise")
+    if speed is None or packing is None:
+        return ""
+    if speed == packing == 0:
+        return ", every error within the noise (no measurable difference at any point)"
+    return f", beyond the noise at {speed} (speed) and {packing} (packing) of {entry['points']} points"
