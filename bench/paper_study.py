@@ -707,11 +707,12 @@ def claims(study: Study) -> list[Claim]:
                          "holds" if dep.empty else "does not hold", test))
 
     # 3.1: lowering beta gives BF, then MD
-    cols, bad, with_md, with_all = 0, [], 0, 0
+    cols, bad, with_md, with_all, to_lowest = 0, [], 0, 0, 0
     for (config, rpm), col in certain.groupby(["config", "rpm"], sort=True):
         if col["beta"].nunique() < 3:
             continue
         cols += 1
+        to_lowest += int(col["beta"].min() <= min(BETAS) + 1e-9)
         ranks = [RANK[r] for r in col.sort_values("beta")["regime"]]
         if any(b < a for a, b in zip(ranks, ranks[1:])):
             bad.append(f"{config} {rpm:g} rpm")
@@ -725,8 +726,14 @@ def claims(study: Study) -> list[Claim]:
     else:
         meas = (f"{cols - len(bad)} of {cols} columns ordered; MD reached in {with_md}, all three regimes in "
                 f"{with_all}" + (f"; out of order: {', '.join(bad)}" if bad else ""))
+        if bad or with_md:
+            verdict = "does not hold" if bad else "holds"
+        elif to_lowest:
+            verdict = "does not hold"  # run down to the grid's lowest beta and still no MD
+        else:  # ordered so far, but no column reaches the low fills where MD would be
+            verdict = _cannot(n_runs, f"no column run down to beta {min(BETAS):g}")
         out.append(Claim("order", "3.1", "lowering beta gives Biflow, then Monoflow-down", "Fig. 3", meas,
-                         "holds" if not bad and with_md else "does not hold", test))
+                         verdict, test))
 
     # 3.1: bigger pipes reach BF at lower beta (the BF|MU boundary falls with pipe size)
     bnd = boundaries(pts)

@@ -126,6 +126,11 @@ def test_regime_claims(tmp_path):
     # an out-of-order column breaks the ordering
     rows3 = rows + [row(config="C0", beta=b, regime=r) for b, r in ((-1.0, "BF"), (0.0, "MD"), (1.0, "MU"))]
     assert verdict(study_of(rows3, tmp_path, name="s3.csv"), "order").verdict == "does not hold"
+    # all Biflow at beta 0..1 says nothing of MD below; all Biflow down to beta -1 says it is missing
+    upper = [row(config="C2", rpm=rpm, beta=b, regime="BF") for rpm in (10.0, 20.0) for b in (0.0, 0.5, 1.0)]
+    assert verdict(study_of(upper, tmp_path, name="s4.csv"), "order").verdict.startswith("cannot tell")
+    down = upper + [row(config="C2", rpm=10.0, beta=b, regime="BF") for b in (-1.0, -0.5)]
+    assert verdict(study_of(down, tmp_path, name="s5.csv"), "order").verdict == "does not hold"
 
 
 def test_uncertain_calls_do_not_decide_regime_claims(tmp_path):
