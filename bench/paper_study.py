@@ -56,8 +56,9 @@ from drumlig.files import write_atomic, write_csv_atomic
 
 #: The fidelity preset of the campaign: ``fast``, the one preset the fidelity map
 #: (docs/fidelity.md) found within the bounds at all nine of its points (worst 1.8 % speed,
-#: 2.8 % packing, within the reference's noise at eight), at 1.3-3.2x less CPU. The draft is 7-10x cheaper but misses the bounds (up to 19 % speed, 46 % packing)
-#: and moves the Biflow/Monoflow-down boundary. The preset is a ``drumlig sweep --fidelity``
+#: 2.8 % packing, within the reference's noise at eight), at 1.3-3.2x less CPU. The draft is
+#: 7-10x cheaper but misses the bounds (up to 19 % speed, 46 % packing) and moves the
+#: Biflow/Monoflow-down boundary. The preset is a ``drumlig sweep --fidelity``
 #: option, not part of the grid file.
 PRESET = "fast"
 
