@@ -371,17 +371,12 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(full, out / "summary.csv")
     write_csv_atomic(table[["run"] + [c for c in table.columns if c != "run"]], out / "profiles.csv")
-    called = full["status"].isin(["analysed", "cached"]).sum() if "status" in full else 0
-    info = {"runs": int(len(full)), "analysed": int(called), "profiles": int(table["run"].nunique()),
+    info = {"runs": int(len(full)), "analysed": int(_normalise(full)["has_call"].sum()), "profiles": int(table["run"].nunique()),
             "carried_from_record": carried,
             "cpu_s": float(np.nansum(pd.to_numeric(full["cpu_s"], errors="coerce"))),
             "fidelities": sorted(full["fidelity"].dropna().astype(str).unique().tolist())}
     write_atomic(out / "collected.json", json.dumps(info, indent=2) + "\n")
     return info
-
-
-def _has_call(summary: pd.DataFrame) -> pd.Series:
-    return summary["status"].isin(["analysed", "cached"]) if "status" in summary else pd.Series(False, index=summary.index)
 
 
 def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, int]:
@@ -391,8 +386,8 @@ def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame, out: Path) -> tuple
     if not old_path.is_file():
         return new, profiles, 0
     old = pd.read_csv(old_path)
-    old_called = set(old.loc[_has_call(old), "run"].astype(str))
-    new_called = set(new.loc[_has_call(new), "run"].astype(str))
+    old_called = set(old.loc[_normalise(old)["has_call"].to_numpy(), "run"].astype(str))
+    new_called = set(new.loc[_normalise(new)["has_call"].to_numpy(), "run"].astype(str))
     # an old row goes only when the folder brings that run back with as much: a call, or no call against none
     replaced = {r for r in new["run"].astype(str) if r in new_called or r not in old_called}
     keep_old = old[~old["run"].astype(str).isin(replaced)]
@@ -467,10 +462,14 @@ def pending_points(summary: pd.DataFrame | None) -> list[dict[str, Any]]:
     if summary is not None:
         df = _normalise(summary) if "has_call" not in summary.columns else summary
         called = df[df["has_call"]]
-        have = {(c, round(r, 3), round(b, 3)) for c, r, b in zip(called["config"], called["rpm"], called["beta"])}
+        have = {_point_key(c, r, b) for c, r, b in zip(called["config"], called["rpm"], called["beta"])}
     todo = [t for t in plan_points()
-            if (t["geometry"]["config"], round(t["motion"]["rpm"], 3), round(t["fill"]["beta"], 3)) not in have]
+            if _point_key(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) not in have]
     return sorted(todo, key=_priority)
+
+
+def _point_key(config: str, rpm: float, beta: float) -> tuple[str, float, float]:
+    return config, round(float(rpm), 3), round(float(beta), 3)
 
 
 def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[list[dict[str, Any]], list[str]]:
@@ -1367,16 +1366,15 @@ def progress(study: Study) -> str:
     uncertain calls, failed or skipped runs, and the engine CPU the runs took."""
     df = study.summary
     called = study.called
-    have = {(c, round(r, 3), round(b, 3)) for c, r, b in zip(called["config"], called["rpm"], called["beta"])}
-    plan = [(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in plan_points()]
-    done1 = [p for p in plan if (p[0], round(p[1], 3), round(p[2], 3)) in have]
+    n_plan = len(plan_points())
+    n_done1 = n_plan - len(pending_points(df))
     stage2, lines2 = extension(df)
     reruns, lines3 = rerun_selection(df)
     other = df[~df["has_call"]]
     cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
     unsure = int(called["uncertain"].map(lambda v: v is not False).sum())
     out = [f"# Progress of the paper's study ({Path(study.source).name})", "",
-           f"- Stage 1: {len(done1)} of {len(plan)} points have a regime call.",
+           f"- Stage 1: {n_done1} of {n_plan} points have a regime call.",
            f"- Stage 2 (beta 3, 4): {len(stage2)} point(s) to render now; "
            f"{sum('pending' in l for l in lines2)} column(s) still pending.",
            f"- Uncertain calls: {unsure} of {len(called)}; {len(reruns)} second-seed run(s) to render, "
@@ -1430,6 +1428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("pending", help="the stage-1 points still without a call, most wanted first")
     p.add_argument("src", nargs="?", help="collected summary.csv or folder of runs (none: the whole plan)")
     p.add_argument("--first", type=int, help="only the N most wanted")
+    p.add_argument("--fidelity", default=PRESET, help=f"the calls that count as done (default {PRESET}, the campaign's)")
     p.add_argument("--write", help="grid file to write")
     p = sub.add_parser("progress", help="what is done and pending, and the CPU so far")
     src_args(p)
@@ -1482,7 +1481,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _write_grid(a.write, tables, header)
         return 0
     if a.cmd == "pending":
-        summary = load_study(a.src, one_fidelity=False).summary if a.src else None
+        summary = load_study(a.src, fidelity=a.fidelity).summary if a.src else None
         tables = pending_points(summary)
         total = len(tables)
         tables = tables[: a.first] if a.first is not None else tables

@@ -331,8 +331,20 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     assert prof.groupby("run").size().to_dict() == {r: 20 for r in got.index}
     # and the points it lacks are what a session renders next
     todo = ps.pending_points(pd.read_csv(out / "summary.csv"))
-    have = {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in todo}
-    assert len(todo) == 109 and ("C2", 40.0, 0.5) not in have and ("C2", 10.0, 0.5) in have
+    left = {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in todo}
+    assert len(todo) == 109 and ("C2", 40.0, 0.5) not in left and ("C2", 10.0, 0.5) in left
+
+
+def test_pending_counts_only_the_campaign_preset_as_done(tmp_path, capsys):
+    rows = [dict(row(beta=0.5), fidelity=ps.PRESET), dict(row(beta=1.0), fidelity="draft")]
+    path = tmp_path / "summary.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    grid = tmp_path / "next.toml"
+    assert ps.main(["pending", str(path), "--write", str(grid)]) == 0
+    assert "111 of the 111 stage-1 point(s)" in capsys.readouterr().out  # the draft call is not the campaign's
+    assert ps.main(["pending", str(path), "--fidelity", "draft", "--first", "3"]) == 0
+    assert "3 of the 111" in capsys.readouterr().out
+    assert grid.read_text().count("[[scene]]") == 111
 
 
 def test_pending_points_come_most_wanted_first():
