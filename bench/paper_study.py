@@ -1305,7 +1305,10 @@ CAUSES: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "slab": ("a periodic slab 5 bead diameters thick (the draft's) instead of the full drum with end plates",
              {"geometry": {"ends": "periodic", "drum_length": 0.04}}),
     "minangle": ("friction mixing rule: Yade's min angle instead of the mean", {"numerics": {"mixing_rule": "min_angle"}}),
-    "wall05": ("wall friction 0.5 instead of the paper's 0.8", {"wall": {"friction": 0.5}}),
+    "wall05": ("wall friction 0.5 instead of the paper's 0.8 (particle-wall contact 0.60 instead of 0.75 by the "
+               "mean rule)", {"wall": {"friction": 0.5}}),
+    "wall08": ("particle-wall contact friction 0.80, the paper's wall value taken as the contact's, instead of "
+               "the mean 0.75 (wall material 0.9 under the mean rule)", {"wall": {"friction": 0.9}}),
     "length": ("half the paper's drum length (0.08 m, end plates) instead of 0.16 m", {"geometry": {"drum_length": 0.08}}),
     "rolling01": ("rolling resistance 0.1 (the draft's) instead of none (the paper's)",
                   {"numerics": {"rolling_friction": 0.1}}),
@@ -1356,6 +1359,157 @@ def cause_shifts(cause_study: Study, baseline: Study) -> pd.DataFrame:
                                      "shifts" if abs(shift) > err + 1e-12 else "within the step")})
     return pd.DataFrame(rows, columns=["cause", "what", "config", "froude", "boundary", "beta", "beta_err",
                                        "baseline_beta", "shift", "shift_err", "verdict"])
+
+
+def _share_column(df: pd.DataFrame) -> pd.DataFrame:
+    """The called rows with their under share and its revolution spread as numbers."""
+    out = df[df["has_call"]].copy()
+    for c in ("under_share", "under_share_rev_std"):
+        out[c] = pd.to_numeric(out[c], errors="coerce") if c in out.columns else math.nan
+    return out
+
+
+#: The half-width (in beta) of the window over which the baseline's local slope ds/dbeta is fitted:
+#: one grid step either side, because s(beta) is far from straight (steep below beta 0, flat above).
+SLOPE_WINDOW = 0.5
+
+
+def share_slope(column: pd.DataFrame, beta: float, window: float = SLOPE_WINDOW,
+                floor: float = 0.0) -> tuple[float, float, int]:
+    """Local slope ``ds/dbeta`` of the under share at ``beta`` in one (pipe, speed) column: a
+    least-squares line through the betas within ``window`` of it, weighted by the revolution
+    spreads (each at least ``floor``), with its standard error from those spreads. Returns ``(slope, se, n_betas)``;
+    ``(nan, nan, n)`` with fewer than two betas."""
+    col = column.dropna(subset=["under_share"])
+    col = col[(col["beta"] - beta).abs() <= window + 1e-9]
+    by = col.groupby("beta")[["under_share", "under_share_rev_std"]].mean()
+    n = len(by)
+    if n < 2:
+        return math.nan, math.nan, n
+    sd = by["under_share_rev_std"].to_numpy(float)
+    sd = np.where(np.isfinite(sd) & (sd > 0), sd, np.nanmax(np.r_[sd[np.isfinite(sd)], 1e-3]))
+    sd = np.fmax(sd, floor)
+    b, s = by.index.to_numpy(float), by["under_share"].to_numpy(float)
+    if n == 2:
+        k = (s[1] - s[0]) / (b[1] - b[0])
+        return float(k), float(math.hypot(sd[0], sd[1]) / abs(b[1] - b[0])), n
+    (k, _), cov = np.polyfit(b, s, 1, w=1.0 / sd, cov="unscaled")
+    return float(k), float(math.sqrt(cov[0, 0])), n
+
+
+def pooled_spread(spreads: pd.Series) -> float:
+    """The root-mean-square of per-run revolution spreads (their pooled standard deviation when
+    every run has the same number of revolutions); 0 without any."""
+    v = pd.to_numeric(spreads, errors="coerce").to_numpy(float)
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v**2))) if v.size else 0.0
+
+
+def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10, s_high: float = 0.90) -> pd.DataFrame:
+    """What each cause does to the flux balance where the map's boundary is not bracketed.
+
+    The regime call is a threshold on the under share ``s`` (MU below ``s_low``, MD above
+    ``s_high``; ``drumlig.analyse.regime.RegimeOptions``), so a cause moves a boundary by moving
+    ``s``. Per cause run: ``ds`` = its ``s`` minus the baseline's at the same (pipe, speed, beta),
+    with the revolution spreads in quadrature, each floored at the spread pooled over all runs
+    (:func:`pooled_spread`); and the shift of the iso-share lines in beta,
+    ``-ds / k``, where ``k = ds/dbeta`` is the baseline column's local slope (:func:`share_slope`).
+    Where the boundary lies beyond the grid (no call changes), that is the boundary's shift to
+    first order in ``ds``; ``beta_to_mu``/``beta_to_md`` say how far (at slope ``k``) the baseline
+    lies from each threshold, so a reader can see whether a cause is of the size the gap to the
+    paper needs. Where ``k`` is within two standard errors of zero, s is flat in beta and gives no
+    scale: the shift and the distances are NaN, and ``ds`` alone is the measurement.
+    """
+    cs, bs = _share_column(cause_study.summary), _share_column(baseline.summary)
+    # a two-revolution run's own spread is a one-degree-of-freedom estimate (it can come out
+    # near zero by chance): each is floored at the spread pooled over every run of both studies
+    pooled = pooled_spread(pd.concat([cs["under_share_rev_std"], bs["under_share_rev_std"]]))
+    cs = cs.assign(cause=cs["run"].astype(str).str.extract(r"^cause-([a-z0-9]+)_", expand=False))
+    rows = []
+    for r in cs.itertuples():
+        col = bs[(bs["config"] == r.config) & np.isclose(bs["rpm"], r.rpm)]
+        ref = col[np.isclose(col["beta"], r.beta)]
+        k, k_se, n = share_slope(col, r.beta, floor=pooled)
+        row = {"cause": r.cause, "config": r.config, "rpm": r.rpm, "beta": r.beta, "regime": r.regime,
+               "baseline_regime": ref["regime"].iloc[0] if not ref.empty else None,
+               "s": r.under_share, "s_err": r.under_share_rev_std}
+        if ref.empty:
+            rows.append(row | {"verdict": "no baseline run at this point"})
+            continue
+        s0, e0 = float(ref["under_share"].mean()), float(np.nanmean(ref["under_share_rev_std"]))
+        ds, ds_err = r.under_share - s0, math.hypot(np.fmax(r.under_share_rev_std, pooled), np.fmax(e0, pooled))
+        # a slope within two standard errors of zero gives no scale: s is flat in beta there
+        steep = np.isfinite(k) and abs(k) > SIGMAS * k_se
+        shift = -ds / k if steep else math.nan
+        shift_err = math.hypot(ds_err / k, ds * k_se / k**2) if steep else math.nan
+        row |= {"baseline_s": s0, "baseline_s_err": e0, "ds": ds, "ds_err": ds_err, "slope": k, "slope_err": k_se,
+                "slope_n": n, "beta_shift": shift, "beta_shift_err": shift_err,
+                "beta_to_mu": (s_low - s0) / k if steep else math.nan,
+                "beta_to_md": (s_high - s0) / k if steep else math.nan,
+                "verdict": ("changes the call" if r.regime != ref["regime"].iloc[0] else
+                            "moves s" if abs(ds) > 2 * ds_err else "within the noise")}
+        rows.append(row)
+    cols = ["cause", "config", "rpm", "beta", "regime", "baseline_regime", "s", "s_err", "baseline_s",
+            "baseline_s_err", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift", "beta_shift_err",
+            "beta_to_mu", "beta_to_md", "verdict"]
+    return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
+
+
+def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
+    if not np.isfinite(v):
+        return "n/a"
+    f = f"{{:{'+' if signed else ''}.{digits}f}}"
+    return f.format(v) + (f" ± {e:.{digits}f}" if np.isfinite(e) else "")
+
+
+def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | None = None,
+                    s_low: float = 0.10, s_high: float = 0.90) -> str:
+    """The cause table: one row per cause, what it does to the under share at each point run, the
+    iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
+    lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
+             "iso-share shift in beta | verdict |", "|---|---|---|---|---|---|---|---|"]
+    for cause, grp in shares.groupby("cause", sort=False):
+        what = CAUSES.get(cause, ("?", {}))[0]
+        for i, r in enumerate(grp.itertuples()):
+            lines.append(
+                f"| {'`' + cause + '`' if i == 0 else ''} | {what if i == 0 else ''} | {r.config} {r.rpm:g} rpm "
+                f"β {r.beta:g} | {r.baseline_regime} → {r.regime} | {_pm(r.baseline_s, r.baseline_s_err)} → "
+                f"{_pm(r.s, r.s_err)} | {_pm(r.ds, r.ds_err, signed=True)} | "
+                f"{_pm(r.beta_shift, r.beta_shift_err, 2, signed=True)} | {r.verdict} |")
+    out = ["# Why the map differs from the paper's: the shift per cause", "",
+           "Written by `python bench/paper_study.py causes shift CAUSE_RUNS --baseline SUMMARY --out FILE`.",
+           "Each cause is one change to the campaign's scene, run at the same preset; the baseline is",
+           "the campaign's run at the same pipe, speed and beta. The regime call is a threshold on the",
+           f"under share s = F_under / (F_over + F_under): MU below {s_low:g}, MD above {s_high:g}. So a cause moves",
+           "a boundary by moving s. ds is the cause's s minus the baseline's (revolution spreads in",
+           "quadrature, each at least the spread pooled over all runs, since a two-revolution run's own",
+           "spread is a one-degree-of-freedom estimate). The iso-share shift is -ds / k, with k = ds/dbeta the baseline's local slope",
+           f"(a line through the betas within {SLOPE_WINDOW:g} of the point, weighted by the revolution spreads). It is",
+           "how far in beta the lines of constant s, and so the boundaries, move to first order. A",
+           "positive shift moves them to higher beta. Where k is within two standard errors of zero, s",
+           "is flat in beta and sets no scale (n/a): ds alone is the measurement.", ""]
+    out += lines + [""]
+    if not shares.empty:
+        cols = shares.dropna(subset=["slope"]).drop_duplicates(["config", "rpm", "beta"])
+        if not cols.empty:
+            out += ["Baseline columns (the scale against which a shift is read):", ""]
+            for r in cols.itertuples():
+                far = (f"At that slope the MU threshold lies {r.beta_to_mu:+.1f} and the MD threshold "
+                       f"{r.beta_to_md:+.1f} in β from this point." if np.isfinite(r.beta_to_mu) else
+                       "The slope is within two standard errors of zero: s is flat in β here.")
+                out.append(f"- {r.config} {r.rpm:g} rpm, β {r.beta:g}: s = {_pm(r.baseline_s, r.baseline_s_err)}, "
+                           f"k = {_pm(r.slope, r.slope_err)} per unit β over {r.slope_n} betas. {far}")
+            out.append("")
+    if not bounds.empty:
+        out += ["Boundaries bracketed by the cause runs:", "",
+                "| cause | config | Fr | boundary | beta | baseline beta | shift | verdict |", "|---|---|---|---|---|---|---|---|"]
+        out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {r.boundary} | {_pm(r.beta, r.beta_err, 2)} | "
+                f"{_pm(r.baseline_beta, math.nan, 2)} | {_pm(r.shift, r.shift_err, 2, signed=True)} | {r.verdict} |"
+                for r in bounds.itertuples()]
+        out.append("")
+    if cpu_s:
+        out += [f"Engine CPU of the cause runs: {cpu_s:.0f} core-s ({cpu_s / 3600:.2f} core-h).", ""]
+    return "\n".join(out)
 
 
 # ----------------------------------------------------------------------------------- progress
@@ -1538,25 +1692,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "Written by `python bench/paper_study.py causes plan --write` (do not edit by hand).\n"
                         f"  {sweep_command('bench/paper_study_causes.toml', 'runs-causes/')}\n"
                         "  drumlig run runs-causes/ --jobs 2 --np 1 && drumlig analyse runs-causes/\n"
-                        "  python bench/paper_study.py causes shift runs-causes/ --baseline runs/")
+                        "  python bench/paper_study.py collect runs-causes/ --out docs/paper-study/data/causes\n"
+                        "  python bench/paper_study.py causes shift docs/paper-study/data/causes/summary.csv "
+                        "--baseline docs/paper-study/data/summary.csv --out docs/paper-study/causes.md")
             return 0
         if not a.src or not a.baseline:
             ap.error("causes shift needs SRC and --baseline")
-        table = cause_shifts(load_study(a.src, one_fidelity=False), load_study(a.baseline))
-        text = table.to_markdown(index=False) if hasattr(table, "to_markdown") and _has_tabulate() else table.to_string(index=False)
+        cause_study, baseline = load_study(a.src, one_fidelity=False), load_study(a.baseline)
+        cpu = pd.to_numeric(cause_study.summary.get("cpu_s"), errors="coerce")
+        text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
+                               float(np.nansum(cpu)) if cpu is not None else None)
         print(text)
         if a.out:
-            write_atomic(Path(a.out), "# Boundary shift per cause\n\n" + text + "\n")
+            write_atomic(Path(a.out), text)
         return 0
     return 2
-
-
-def _has_tabulate() -> bool:
-    try:
-        import tabulate  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 if __name__ == "__main__":

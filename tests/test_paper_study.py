@@ -222,6 +222,37 @@ def test_cause_shift(tmp_path):
     assert r["cause"] == "slab" and r["shift"] == pytest.approx(-1.0) and r["verdict"] == "shifts"
 
 
+def test_cause_share_shift_is_the_iso_share_move(tmp_path):
+    """Baseline s = 0.6 - 0.1 beta (no boundary on the grid); a cause lowering s by 0.2 at beta 2
+    moves the lines of constant s, and the MU boundary, by -ds/k = -2 in beta; one within its
+    spread is noise; one crossing s_high changes the call."""
+    base = [row(beta=b, under_share=0.6 - 0.1 * b, under_share_rev_std=0.01) for b in ps.BETAS]
+    base += [row(rpm=40.0, beta=b, under_share=0.5 + 0.002 * (-1) ** i, under_share_rev_std=0.01)
+             for i, b in enumerate(ps.BETAS)]  # flat: s sets no scale in beta
+    cause = [row(rpm=40.0, beta=2.0, under_share=0.3, under_share_rev_std=0.01, run="cause-wall05_C2_rpm40_b2.00"),
+             row(beta=2.0, under_share=0.2, under_share_rev_std=0.01, run="cause-wall05_C2_rpm20_b2.00"),
+             row(beta=1.0, under_share=0.505, under_share_rev_std=1e-7, run="cause-wall05_C2_rpm20_b1.00"),
+             row(beta=-1.0, regime="MD", under_share=0.95, under_share_rev_std=0.01, run="cause-slab_C2_rpm20_b-1.00")]
+    t = ps.cause_share_shifts(study_of(cause, tmp_path, name="c.csv"), study_of(base, tmp_path, name="b.csv"))
+    at = {(r.cause, r.beta): r for r in t[t["rpm"] == 20.0].itertuples()}
+    hi = at[("wall05", 2.0)]
+    assert hi.ds == pytest.approx(-0.2) and hi.slope == pytest.approx(-0.1) and hi.slope_n == 2  # the end
+    assert at[("wall05", 1.0)].slope_n == 3 and at[("wall05", 1.0)].slope == pytest.approx(-0.1)
+    assert hi.beta_shift == pytest.approx(-2.0) and hi.verdict == "moves s"
+    assert hi.beta_to_mu == pytest.approx(3.0)  # s reaches 0.1 at beta 5
+    assert hi.ds_err == pytest.approx(math.hypot(0.01, 0.01))
+    assert at[("wall05", 1.0)].verdict == "within the noise"  # its own 1e-7 spread is floored at the pooled one
+    pooled = 0.01 * math.sqrt(17 / 18)  # 14 baseline and 4 cause runs, one of them at 1e-7
+    assert at[("wall05", 1.0)].ds_err == pytest.approx(math.hypot(pooled, 0.01))
+    assert at[("slab", -1.0)].verdict == "changes the call"
+    flat = t[(t["rpm"] == 40.0)].iloc[0]
+    assert flat["ds"] == pytest.approx(-0.2, abs=0.003) and flat["verdict"] == "moves s"
+    assert math.isnan(flat["beta_shift"]) and math.isnan(flat["beta_to_mu"])
+    md = ps.causes_markdown(t, ps.cause_shifts(study_of(cause, tmp_path, name="c.csv"),
+                                               study_of(base, tmp_path, name="b.csv")), cpu_s=3600.0)
+    assert md.count("| `wall05` |") == 1 and "-2.00 ± " in md and "1.00 core-h" in md
+
+
 # ------------------------------------------------------------------------------ figures
 
 
