@@ -1074,6 +1074,7 @@ def _profiles_figure(study: Study, out: Path, name: str, panels: Sequence[tuple[
                                 ncols=len(panels), squeeze=False)
     allvals = [v for _, sel in panels for v in _select(pts, sel)[vary]]
     colours = _cmap(allvals or [0.0], cmap)
+    keyed: dict[float, Any] = {}  # one legend entry per value of ``vary``, shared by every panel
     drawn = 0
     for j, (ptitle, sel) in enumerate(panels):
         chosen = _select(pts, sel).sort_values(vary)
@@ -1085,19 +1086,23 @@ def _profiles_figure(study: Study, out: Path, name: str, panels: Sequence[tuple[
                 if prof is None:
                     continue
                 prof = prof.sort_values("theta_mid")
-                ax.errorbar(prof["theta_mid"], prof[q], yerr=prof.get(q + "_std"), color=colours[getattr(r, vary)],
-                            marker="o", ms=2.5, lw=1, capsize=1.5, label=legend(getattr(r, vary)))
+                line = ax.errorbar(prof["theta_mid"], prof[q], yerr=prof.get(q + "_std"),
+                                   color=colours[getattr(r, vary)], marker="o", ms=2.5, lw=1, capsize=1.5)
+                keyed.setdefault(float(getattr(r, vary)), line)
                 drawn += 1
             _profile_axes(ax, q)
             if i == 0:
                 ax.set_title(ptitle, fontsize=8)
             if chosen.empty:
                 ax.text(0.5, 0.5, "no run at this point yet", transform=ax.transAxes, ha="center", color="0.5")
-            elif i == 0:
-                ax.legend(fontsize=6.5, loc="upper right")
         if missing:
             _note(axs[0][j], [f"missing: {', '.join(missing)}"])
             notes.append(f"{name}, {ptitle}: missing {', '.join(missing)}")
+    if keyed:
+        # outside the panels: inside, a legend of up to seven curves hides the zone-II branch
+        order = sorted(keyed)
+        fig.legend([keyed[v] for v in order], [legend(v) for v in order], loc="outside right upper",
+                   fontsize=7, frameon=False)
     if title:
         fig.suptitle(title, fontsize=9)
     if drawn == 0:

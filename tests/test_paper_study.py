@@ -287,6 +287,11 @@ def test_figures_exist_with_labelled_axes(tmp_path, monkeypatch):
     assert "packing" in labels(results["fig9"])
     assert any("missing" in n and "Fr 0.201" in n for n in results["fig5"].notes)
     assert any("C3" in n for n in results["fig10"].notes)  # C3 not run: said
+    # the profile figures share one legend outside the panels, one entry per value, in order
+    for n, want in (("fig5", ["Fr 0.0224", "Fr 0.0894"]), ("fig7", [r"$\beta$ = 0", r"$\beta$ = 0.5", r"$\beta$ = 1"])):
+        fig = results[n].fig
+        assert not any(a.get_legend() for a in fig.axes), n
+        assert [t.get_text() for t in fig.legends[0].get_texts()][:len(want)] == want, n
     # no leftovers of the atomic writes
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
