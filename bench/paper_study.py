@@ -1410,54 +1410,88 @@ def pooled_spread(spreads: pd.Series) -> float:
     return float(np.sqrt(np.mean(v**2))) if v.size else 0.0
 
 
+def _share_points(runs: pd.DataFrame, keys: list[str], floor: float) -> pd.DataFrame:
+    """One row per point (``keys``): the under share averaged over its seeds, and its error, the
+    revolution spreads (each at least ``floor``) and the seed spread in quadrature, as
+    :func:`points` does for the zone peaks; ``regime`` is 'split' where seeds disagree."""
+    rows = []
+    for key, grp in runs.groupby(keys, sort=True):
+        s = grp["under_share"].astype(float)
+        rev = np.fmax(grp["under_share_rev_std"].astype(float).fillna(floor), floor)
+        seed_sd = float(s.std(ddof=1)) if s.notna().sum() > 1 else 0.0
+        regimes = set(grp["regime"])
+        rows.append(dict(zip(keys, key)) | {
+            "under_share": float(s.mean()), "under_share_err": math.sqrt(float((rev**2).mean()) + seed_sd**2),
+            "seed_sd": seed_sd if len(grp) > 1 else math.nan, "n_seeds": len(grp),
+            "regime": regimes.pop() if len(regimes) == 1 else "split"})
+    return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "seed_sd", "n_seeds", "regime"])
+
+
 def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10, s_high: float = 0.90) -> pd.DataFrame:
     """What each cause does to the flux balance where the map's boundary is not bracketed.
 
     The regime call is a threshold on the under share ``s`` (MU below ``s_low``, MD above
     ``s_high``; ``drumlig.analyse.regime.RegimeOptions``), so a cause moves a boundary by moving
-    ``s``. Per cause run: ``ds`` = its ``s`` minus the baseline's at the same (pipe, speed, beta),
-    with the revolution spreads in quadrature, each floored at the spread pooled over all runs
-    (:func:`pooled_spread`); and the shift of the iso-share lines in beta,
-    ``-ds / k``, where ``k = ds/dbeta`` is the baseline column's local slope (:func:`share_slope`).
-    Where the boundary lies beyond the grid (no call changes), that is the boundary's shift to
-    first order in ``ds``; ``beta_to_mu``/``beta_to_md`` say how far (at slope ``k``) the baseline
-    lies from each threshold, so a reader can see whether a cause is of the size the gap to the
-    paper needs. Where ``k`` is within two standard errors of zero, s is flat in beta and gives no
-    scale: the shift and the distances are NaN, and ``ds`` alone is the measurement.
+    ``s``. Per cause point (its seeds averaged, :func:`_share_points`): ``ds`` = its ``s`` minus
+    the baseline's at the same (pipe, speed, beta), the two errors in quadrature; and the shift
+    of the iso-share lines in beta, ``-ds / k``, where ``k = ds/dbeta`` is the baseline column's
+    local slope (:func:`share_slope`). Where the boundary lies beyond the grid (no call changes),
+    that is the boundary's shift to first order in ``ds``; ``beta_to_mu``/``beta_to_md`` say how
+    far (at slope ``k``) the baseline lies from each threshold, so a reader can see whether a
+    cause is of the size the gap to the paper needs. Where ``k`` is within two standard errors
+    of zero, s is flat in beta and gives no scale: the shift and the distances are NaN, and
+    ``ds`` alone is the measurement.
     """
     cs, bs = _share_column(cause_study.summary), _share_column(baseline.summary)
     # a two-revolution run's own spread is a one-degree-of-freedom estimate (it can come out
     # near zero by chance): each is floored at the spread pooled over every run of both studies
     pooled = pooled_spread(pd.concat([cs["under_share_rev_std"], bs["under_share_rev_std"]]))
     cs = cs.assign(cause=cs["run"].astype(str).str.extract(r"^cause-([a-z0-9]+)_", expand=False))
+    cpts = _share_points(cs, ["cause", "config", "rpm", "beta"], pooled)
+    bpts = _share_points(bs, ["config", "rpm", "beta"], pooled)
+    # share_slope weights by this column: the points' errors, seed spread included
+    bpts_w = bpts.assign(under_share_rev_std=bpts["under_share_err"])
     rows = []
-    for r in cs.itertuples():
-        col = bs[(bs["config"] == r.config) & np.isclose(bs["rpm"], r.rpm)]
+    for r in cpts.itertuples():
+        col = bpts_w[(bpts_w["config"] == r.config) & np.isclose(bpts_w["rpm"], r.rpm)]
         ref = col[np.isclose(col["beta"], r.beta)]
-        k, k_se, n = share_slope(col, r.beta, floor=pooled)
         row = {"cause": r.cause, "config": r.config, "rpm": r.rpm, "beta": r.beta, "regime": r.regime,
-               "baseline_regime": ref["regime"].iloc[0] if not ref.empty else None,
-               "s": r.under_share, "s_err": r.under_share_rev_std}
+               "n_seeds": r.n_seeds, "baseline_regime": ref["regime"].iloc[0] if not ref.empty else None,
+               "s": r.under_share, "s_err": r.under_share_err}
         if ref.empty:
             rows.append(row | {"verdict": "no baseline run at this point"})
             continue
-        s0, e0 = float(ref["under_share"].mean()), float(np.nanmean(ref["under_share_rev_std"]))
-        ds, ds_err = r.under_share - s0, math.hypot(np.fmax(r.under_share_rev_std, pooled), np.fmax(e0, pooled))
+        k, k_se, n = share_slope(col, r.beta, floor=pooled)
+        s0, e0 = float(ref["under_share"].iloc[0]), float(ref["under_share_err"].iloc[0])
+        ds, ds_err = r.under_share - s0, math.hypot(r.under_share_err, e0)
         # a slope within two standard errors of zero gives no scale: s is flat in beta there
         steep = np.isfinite(k) and abs(k) > SIGMAS * k_se
         shift = -ds / k if steep else math.nan
         shift_err = math.hypot(ds_err / k, ds * k_se / k**2) if steep else math.nan
-        row |= {"baseline_s": s0, "baseline_s_err": e0, "ds": ds, "ds_err": ds_err, "slope": k, "slope_err": k_se,
+        row |= {"baseline_n_seeds": int(ref["n_seeds"].iloc[0]), "baseline_s": s0, "baseline_s_err": e0,
+                "ds": ds, "ds_err": ds_err, "slope": k, "slope_err": k_se,
                 "slope_n": n, "beta_shift": shift, "beta_shift_err": shift_err,
                 "beta_to_mu": (s_low - s0) / k if steep else math.nan,
                 "beta_to_md": (s_high - s0) / k if steep else math.nan,
-                "verdict": ("changes the call" if r.regime != ref["regime"].iloc[0] else
-                            "moves s" if abs(ds) > 2 * ds_err else "within the noise")}
+                "verdict": ("changes the call" if r.regime != row["baseline_regime"] else
+                            "moves s" if abs(ds) > SIGMAS * ds_err else "within the noise")}
         rows.append(row)
-    cols = ["cause", "config", "rpm", "beta", "regime", "baseline_regime", "s", "s_err", "baseline_s",
-            "baseline_s_err", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift", "beta_shift_err",
-            "beta_to_mu", "beta_to_md", "verdict"]
+    cols = ["cause", "config", "rpm", "beta", "regime", "n_seeds", "baseline_regime", "baseline_n_seeds", "s",
+            "s_err", "baseline_s", "baseline_s_err", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift",
+            "beta_shift_err", "beta_to_mu", "beta_to_md", "verdict"]
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
+
+
+def _threshold_distance(name: str, d: float) -> str:
+    """A threshold's distance in beta at the local slope, stated only inside the fitted window:
+    s(beta) is far from straight, so a line carried further says nothing."""
+    if abs(d) <= SLOPE_WINDOW:
+        return f"At that slope the {name} threshold lies {d:+.2f} in β from this point."
+    return f"The {name} threshold lies beyond the fitted window (a straight line would put it {d:+.1f} away)."
+
+
+def _seeds(n: float) -> str:
+    return f" ({n:.0f} seeds)" if np.isfinite(n) and n > 1 else ""
 
 
 def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
@@ -1478,18 +1512,21 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
         for i, r in enumerate(grp.itertuples()):
             lines.append(
                 f"| {'`' + cause + '`' if i == 0 else ''} | {what if i == 0 else ''} | {r.config} {r.rpm:g} rpm "
-                f"β {r.beta:g} | {r.baseline_regime} → {r.regime} | {_pm(r.baseline_s, r.baseline_s_err)} → "
-                f"{_pm(r.s, r.s_err)} | {_pm(r.ds, r.ds_err, signed=True)} | "
+                f"β {r.beta:g} | {r.baseline_regime} → {r.regime} | {_pm(r.baseline_s, r.baseline_s_err)}"
+                f"{_seeds(r.baseline_n_seeds)} → {_pm(r.s, r.s_err)}{_seeds(r.n_seeds)} | "
+                f"{_pm(r.ds, r.ds_err, signed=True)} | "
                 f"{_pm(r.beta_shift, r.beta_shift_err, 2, signed=True)} | {r.verdict} |")
     out = ["# Why the map differs from the paper's: the shift per cause", "",
            "Written by `python bench/paper_study.py causes shift CAUSE_RUNS --baseline SUMMARY --out FILE`.",
            "Each cause is one change to the campaign's scene, run at the same preset; the baseline is",
            "the campaign's run at the same pipe, speed and beta. The regime call is a threshold on the",
            f"under share s = F_under / (F_over + F_under): MU below {s_low:g}, MD above {s_high:g}. So a cause moves",
-           "a boundary by moving s. ds is the cause's s minus the baseline's (revolution spreads in",
-           "quadrature, each at least the spread pooled over all runs, since a two-revolution run's own",
-           "spread is a one-degree-of-freedom estimate). The iso-share shift is -ds / k, with k = ds/dbeta the baseline's local slope",
-           f"(a line through the betas within {SLOPE_WINDOW:g} of the point, weighted by the revolution spreads). It is",
+           "a boundary by moving s. ds is the cause's s minus the baseline's, the two errors in quadrature.",
+           "A point's s is averaged over its seeds; its error is the revolution spread (at least the spread",
+           "pooled over all runs, since a two-revolution run's own spread is a one-degree-of-freedom",
+           "estimate) and the seed spread where there are two seeds, in quadrature. The iso-share shift is",
+           "-ds / k, with k = ds/dbeta the baseline's local slope",
+           f"(a line through the betas within {SLOPE_WINDOW:g} of the point, weighted by their errors). It is",
            "how far in beta the lines of constant s, and so the boundaries, move to first order. A",
            "positive shift moves them to higher beta. Where k is within two standard errors of zero, s",
            "is flat in beta and sets no scale (n/a): ds alone is the measurement.", ""]
@@ -1499,8 +1536,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
         if not cols.empty:
             out += ["Baseline columns (the scale against which a shift is read):", ""]
             for r in cols.itertuples():
-                far = (f"At that slope the MU threshold lies {r.beta_to_mu:+.1f} and the MD threshold "
-                       f"{r.beta_to_md:+.1f} in β from this point." if np.isfinite(r.beta_to_mu) else
+                far = (" ".join(_threshold_distance(name, d) for name, d in (("MU", r.beta_to_mu), ("MD", r.beta_to_md)))
+                       if np.isfinite(r.beta_to_mu) else
                        "The slope is within two standard errors of zero: s is flat in β here.")
                 out.append(f"- {r.config} {r.rpm:g} rpm, β {r.beta:g}: s = {_pm(r.baseline_s, r.baseline_s_err)}, "
                            f"k = {_pm(r.slope, r.slope_err)} per unit β over {r.slope_n} betas. {far}")
