@@ -416,3 +416,22 @@ def test_parse_length():
     assert parse_length("1.2MM".lower()) == pytest.approx(1.2e-3)
     with pytest.raises(ConfigError):
         parse_length("0.4 cm")
+
+
+def test_end_band_bench_reads_a_linked_copy(tmp_path, mesh_cache):
+    """bench/end_band.py: the band's ring length, the same call as drumlig's own analysis at band
+    0, and the run's own folder left without an analysis of its own."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("end_band", Path(__file__).resolve().parents[1] / "bench" / "end_band.py")
+    end_band = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(end_band)
+    run = fake_run(tmp_path, mesh_cache)
+    length = float(RunRecord.load(run).inputs["geometry"]["drum_length"])
+    rows = [end_band.band_row(run, b) for b in (0.0, 0.1 * length)]
+    assert not (run / "analysis").exists()
+    assert [r["ring_length_m"] for r in rows] == pytest.approx([length, 0.8 * length])
+    own = analyse_run(run)
+    assert rows[0]["s"] == pytest.approx(own.regime.evidence["under_share"])
+    assert rows[0]["call"] == own.regime.regime
+    assert all(math.isfinite(r["s"]) for r in rows)
