@@ -1420,11 +1420,14 @@ def _share_points(runs: pd.DataFrame, keys: list[str], floor: float) -> pd.DataF
         rev = np.fmax(grp["under_share_rev_std"].astype(float).fillna(floor), floor)
         seed_sd = float(s.std(ddof=1)) if s.notna().sum() > 1 else 0.0
         regimes = set(grp["regime"])
+        repose = pd.to_numeric(grp.get("angle_of_repose", pd.Series(math.nan, index=grp.index)), errors="coerce")
         rows.append(dict(zip(keys, key)) | {
             "under_share": float(s.mean()), "under_share_err": math.sqrt(float((rev**2).mean()) + seed_sd**2),
             "seed_sd": seed_sd if len(grp) > 1 else math.nan, "n_seeds": len(grp),
-            "regime": regimes.pop() if len(regimes) == 1 else "split"})
-    return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "seed_sd", "n_seeds", "regime"])
+            "regime": regimes.pop() if len(regimes) == 1 else "split",
+            "repose": float(repose.mean()) if repose.notna().any() else math.nan})
+    return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "seed_sd", "n_seeds", "regime",
+                                              "repose"])
 
 
 def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10, s_high: float = 0.90) -> pd.DataFrame:
@@ -1457,7 +1460,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
         ref = col[np.isclose(col["beta"], r.beta)]
         row = {"cause": r.cause, "config": r.config, "rpm": r.rpm, "beta": r.beta, "regime": r.regime,
                "n_seeds": r.n_seeds, "baseline_regime": ref["regime"].iloc[0] if not ref.empty else None,
-               "s": r.under_share, "s_err": r.under_share_err}
+               "s": r.under_share, "s_err": r.under_share_err, "repose": r.repose}
         if ref.empty:
             rows.append(row | {"verdict": "no baseline run at this point"})
             continue
@@ -1469,6 +1472,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
         shift = -ds / k if steep else math.nan
         shift_err = math.hypot(ds_err / k, ds * k_se / k**2) if steep else math.nan
         row |= {"baseline_n_seeds": int(ref["n_seeds"].iloc[0]), "baseline_s": s0, "baseline_s_err": e0,
+                "baseline_repose": float(ref["repose"].iloc[0]),
                 "ds": ds, "ds_err": ds_err, "slope": k, "slope_err": k_se,
                 "slope_n": n, "beta_shift": shift, "beta_shift_err": shift_err,
                 "beta_to_mu": (s_low - s0) / k if steep else math.nan,
@@ -1477,7 +1481,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
                             "moves s" if abs(ds) > SIGMAS * ds_err else "within the noise")}
         rows.append(row)
     cols = ["cause", "config", "rpm", "beta", "regime", "n_seeds", "baseline_regime", "baseline_n_seeds", "s",
-            "s_err", "baseline_s", "baseline_s_err", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift",
+            "s_err", "baseline_s", "baseline_s_err", "repose", "baseline_repose", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift",
             "beta_shift_err", "beta_to_mu", "beta_to_md", "verdict"]
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
 
@@ -1506,7 +1510,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
     """The cause table: one row per cause, what it does to the under share at each point run, the
     iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
     lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
-             "iso-share shift in beta | verdict |", "|---|---|---|---|---|---|---|---|"]
+             "iso-share shift in beta | verdict | surface angle, deg (baseline → cause) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for cause, grp in shares.groupby("cause", sort=False):
         what = CAUSES.get(cause, ("?", {}))[0]
         for i, r in enumerate(grp.itertuples()):
@@ -1515,7 +1520,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
                 f"β {r.beta:g} | {r.baseline_regime} → {r.regime} | {_pm(r.baseline_s, r.baseline_s_err)}"
                 f"{_seeds(r.baseline_n_seeds)} → {_pm(r.s, r.s_err)}{_seeds(r.n_seeds)} | "
                 f"{_pm(r.ds, r.ds_err, signed=True)} | "
-                f"{_pm(r.beta_shift, r.beta_shift_err, 2, signed=True)} | {r.verdict} |")
+                f"{_pm(r.beta_shift, r.beta_shift_err, 2, signed=True)} | {r.verdict} | "
+                f"{_pm(r.baseline_repose, math.nan, 1)} → {_pm(r.repose, math.nan, 1)} |")
     out = ["# Why the map differs from the paper's: the shift per cause", "",
            "Written by `python bench/paper_study.py causes shift CAUSE_RUNS --baseline SUMMARY --out FILE`.",
            "Each cause is one change to the campaign's scene, run at the same preset; the baseline is",
@@ -1529,7 +1535,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
            f"(a line through the betas within {SLOPE_WINDOW:g} of the point, weighted by their errors). It is",
            "how far in beta the lines of constant s, and so the boundaries, move to first order. A",
            "positive shift moves them to higher beta. Where k is within two standard errors of zero, s",
-           "is flat in beta and sets no scale (n/a): ds alone is the measurement.", ""]
+           "is flat in beta and sets no scale (n/a): ds alone is the measurement. The surface angle is",
+           "the dynamic angle of repose of the bed's free surface (drumlig's analysis, seeds averaged).", ""]
     out += lines + [""]
     if not shares.empty:
         cols = shares.dropna(subset=["slope"]).drop_duplicates(["config", "rpm", "beta"])

@@ -258,8 +258,8 @@ def test_cause_share_shift_averages_seeds(tmp_path):
     in its error beside the revolution spread."""
     base = [row(beta=b, under_share=0.6 - 0.1 * b, under_share_rev_std=0.01) for b in (-1.0, -0.5)]
     base += [row(beta=-1.0, under_share=0.74, under_share_rev_std=0.01, seed=20011, run="C2_b-1_seed20011")]
-    cause = [row(beta=-1.0, under_share=s, under_share_rev_std=0.01, seed=seed, run=f"cause-minangle_C2_b-1_{seed}")
-             for s, seed in ((0.84, 1), (0.88, 20011))]
+    cause = [row(beta=-1.0, under_share=s, under_share_rev_std=0.01, seed=seed, run=f"cause-minangle_C2_b-1_{seed}",
+                 angle_of_repose=a) for s, seed, a in ((0.84, 1, 40.0), (0.88, 20011, 41.0))]
     t = ps.cause_share_shifts(study_of(cause, tmp_path, name="c.csv"), study_of(base, tmp_path, name="b.csv"))
     assert len(t) == 1
     r = t.iloc[0]
@@ -268,6 +268,7 @@ def test_cause_share_shift_averages_seeds(tmp_path):
     seed_sd = 0.04 / math.sqrt(2)  # both pairs differ by 0.04
     assert r.s_err == pytest.approx(math.hypot(0.01, seed_sd)) == pytest.approx(r.baseline_s_err)
     assert r.ds_err == pytest.approx(math.hypot(r.s_err, r.baseline_s_err))
+    assert r.repose == pytest.approx(40.5) and math.isnan(r.baseline_repose)  # the baseline recorded none
     assert "(2 seeds)" in ps.causes_markdown(t, pd.DataFrame())
 
 
