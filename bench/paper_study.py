@@ -501,6 +501,13 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[lis
 # ----------------------------------------------------------------------------------- per point
 
 
+def seed_mean(values: pd.Series, spreads: pd.Series) -> tuple[float, float]:
+    """The mean over a point's seeds and its error: the runs' own spreads (root mean square) and,
+    with several seeds, the spread between them, in quadrature (the error of one run)."""
+    seed_sd = float(values.std(ddof=1)) if values.notna().sum() > 1 else 0.0
+    return float(values.mean()), float(math.sqrt(float((spreads**2).mean()) + seed_sd**2))
+
+
 def points(study: Study) -> pd.DataFrame:
     """One row per (pipe, speed, beta): seeds averaged; error bars from the revolution spread and,
     with several seeds, the seed spread (in quadrature); the call, or 'split' when seeds disagree."""
@@ -514,9 +521,7 @@ def points(study: Study) -> pd.DataFrame:
             v = grp[m].astype(float)
             rev = grp[err].astype(float).fillna(0.0) if err else pd.Series(WIDTH_ERR if m == "zone3_extent" else
                                                                               BIN_WIDTH / 2, index=grp.index)
-            seed_sd = float(v.std(ddof=1)) if v.notna().sum() > 1 else 0.0
-            r[m] = float(v.mean())
-            r[m + "_err"] = float(math.sqrt(float((rev**2).mean()) + seed_sd**2))
+            r[m], r[m + "_err"] = seed_mean(v, rev)
         regimes = set(grp["regime"])
         r["regime"] = regimes.pop() if len(regimes) == 1 else "split"
         r["uncertain"] = bool(grp["uncertain"].map(lambda v: v is not False).any()) or r["regime"] == "split"
@@ -543,11 +548,8 @@ def point_profile(study: Study, runs: Iterable[str]) -> pd.DataFrame | None:
         for q in ("speed_scaled", "packing", "v_theta", "count"):
             if q not in grp:
                 continue
-            v = grp[q].astype(float)
-            r[q] = float(v.mean())
             std = grp[q + "_std"].astype(float).fillna(0.0) if q + "_std" in grp else pd.Series(0.0, index=grp.index)
-            seed_sd = float(v.std(ddof=1)) if v.notna().sum() > 1 else 0.0
-            r[q + "_std"] = float(math.sqrt(float((std**2).mean()) + seed_sd**2))
+            r[q], r[q + "_std"] = seed_mean(grp[q].astype(float), std)
         out.append(r)
     return pd.DataFrame(out)
 
@@ -1379,22 +1381,17 @@ def _share_column(df: pd.DataFrame) -> pd.DataFrame:
 SLOPE_WINDOW = 0.5
 
 
-def share_slope(column: pd.DataFrame, beta: float, window: float = SLOPE_WINDOW,
-                floor: float = 0.0) -> tuple[float, float, int]:
-    """Local slope ``ds/dbeta`` of the under share at ``beta`` in one (pipe, speed) column: a
-    least-squares line through the betas within ``window`` of it, weighted by the revolution
-    spreads (each at least ``floor``), with its standard error from those spreads. Returns ``(slope, se, n_betas)``;
-    ``(nan, nan, n)`` with fewer than two betas."""
-    col = column.dropna(subset=["under_share"])
+def share_slope(column: pd.DataFrame, beta: float, window: float = SLOPE_WINDOW) -> tuple[float, float, int]:
+    """Local slope ``ds/dbeta`` of the under share at ``beta`` in one (pipe, speed) column of
+    points (:func:`_share_points`: one row per beta): a least-squares line through the betas
+    within ``window`` of it, weighted by the points' errors, with its standard error from them.
+    Returns ``(slope, se, n_betas)``; ``(nan, nan, n)`` with fewer than two betas."""
+    col = column.dropna(subset=["under_share"]).sort_values("beta")
     col = col[(col["beta"] - beta).abs() <= window + 1e-9]
-    by = col.groupby("beta")[["under_share", "under_share_rev_std"]].mean()
-    n = len(by)
+    n = len(col)
     if n < 2:
         return math.nan, math.nan, n
-    sd = by["under_share_rev_std"].to_numpy(float)
-    sd = np.where(np.isfinite(sd) & (sd > 0), sd, np.nanmax(np.r_[sd[np.isfinite(sd)], 1e-3]))
-    sd = np.fmax(sd, floor)
-    b, s = by.index.to_numpy(float), by["under_share"].to_numpy(float)
+    b, s, sd = (col[c].to_numpy(float) for c in ("beta", "under_share", "under_share_err"))
     if n == 2:
         k = (s[1] - s[0]) / (b[1] - b[0])
         return float(k), float(math.hypot(sd[0], sd[1]) / abs(b[1] - b[0])), n
@@ -1416,18 +1413,15 @@ def _share_points(runs: pd.DataFrame, keys: list[str], floor: float) -> pd.DataF
     :func:`points` does for the zone peaks; ``regime`` is 'split' where seeds disagree."""
     rows = []
     for key, grp in runs.groupby(keys, sort=True):
-        s = grp["under_share"].astype(float)
         rev = np.fmax(grp["under_share_rev_std"].astype(float).fillna(floor), floor)
-        seed_sd = float(s.std(ddof=1)) if s.notna().sum() > 1 else 0.0
+        share, err = seed_mean(grp["under_share"].astype(float), rev)
         regimes = set(grp["regime"])
         repose = pd.to_numeric(grp.get("angle_of_repose", pd.Series(math.nan, index=grp.index)), errors="coerce")
         rows.append(dict(zip(keys, key)) | {
-            "under_share": float(s.mean()), "under_share_err": math.sqrt(float((rev**2).mean()) + seed_sd**2),
-            "seed_sd": seed_sd if len(grp) > 1 else math.nan, "n_seeds": len(grp),
+            "under_share": share, "under_share_err": err, "n_seeds": len(grp),
             "regime": regimes.pop() if len(regimes) == 1 else "split",
             "repose": float(repose.mean()) if repose.notna().any() else math.nan})
-    return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "seed_sd", "n_seeds", "regime",
-                                              "repose"])
+    return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "n_seeds", "regime", "repose"])
 
 
 def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10, s_high: float = 0.90) -> pd.DataFrame:
@@ -1452,11 +1446,9 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
     cs = cs.assign(cause=cs["run"].astype(str).str.extract(r"^cause-([a-z0-9]+)_", expand=False))
     cpts = _share_points(cs, ["cause", "config", "rpm", "beta"], pooled)
     bpts = _share_points(bs, ["config", "rpm", "beta"], pooled)
-    # share_slope weights by this column: the points' errors, seed spread included
-    bpts_w = bpts.assign(under_share_rev_std=bpts["under_share_err"])
     rows = []
     for r in cpts.itertuples():
-        col = bpts_w[(bpts_w["config"] == r.config) & np.isclose(bpts_w["rpm"], r.rpm)]
+        col = bpts[(bpts["config"] == r.config) & np.isclose(bpts["rpm"], r.rpm)]
         ref = col[np.isclose(col["beta"], r.beta)]
         row = {"cause": r.cause, "config": r.config, "rpm": r.rpm, "beta": r.beta, "regime": r.regime,
                "n_seeds": r.n_seeds, "baseline_regime": ref["regime"].iloc[0] if not ref.empty else None,
@@ -1464,7 +1456,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
         if ref.empty:
             rows.append(row | {"verdict": "no baseline run at this point"})
             continue
-        k, k_se, n = share_slope(col, r.beta, floor=pooled)
+        k, k_se, n = share_slope(col, r.beta)
         s0, e0 = float(ref["under_share"].iloc[0]), float(ref["under_share_err"].iloc[0])
         ds, ds_err = r.under_share - s0, math.hypot(r.under_share_err, e0)
         # a slope within two standard errors of zero gives no scale: s is flat in beta there
