@@ -1391,12 +1391,18 @@ def share_slope(column: pd.DataFrame, beta: float, window: float = SLOPE_WINDOW)
     n = len(col)
     if n < 2:
         return math.nan, math.nan, n
-    b, s, sd = (col[c].to_numpy(float) for c in ("beta", "under_share", "under_share_err"))
-    if n == 2:
-        k = (s[1] - s[0]) / (b[1] - b[0])
-        return float(k), float(math.hypot(sd[0], sd[1]) / abs(b[1] - b[0])), n
-    (k, _), cov = np.polyfit(b, s, 1, w=1.0 / sd, cov="unscaled")
-    return float(k), float(math.sqrt(cov[0, 0])), n
+    k, se = weighted_slope(*(col[c].to_numpy(float) for c in ("beta", "under_share", "under_share_err")))
+    return k, se, n
+
+
+def weighted_slope(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> tuple[float, float]:
+    """Slope of the least-squares line through ``(x, y)`` (shape ``(n,)``, ``n >= 2``) weighted
+    by the errors ``sd``, and its standard error from those errors (not from the scatter: with
+    two to four points the scatter is no estimate)."""
+    if len(x) == 2:
+        return float((y[1] - y[0]) / (x[1] - x[0])), float(math.hypot(sd[0], sd[1]) / abs(x[1] - x[0]))
+    (k, _), cov = np.polyfit(x, y, 1, w=1.0 / sd, cov="unscaled")
+    return float(k), float(math.sqrt(cov[0, 0]))
 
 
 def pooled_spread(spreads: pd.Series) -> float:
@@ -1478,6 +1484,62 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
 
 
+def froude_effect(baseline: Study, s_low: float = 0.10) -> pd.DataFrame:
+    """The Froude number as a cause, read off the campaign's own columns rather than run apart.
+
+    Per (pipe, beta) run at two or more speeds: the under share at the slowest and the fastest
+    speed (seeds averaged, errors as in :func:`cause_share_shifts`, floored at the spread
+    pooled over the baseline's runs), the slope ``ds/dFr`` of a line through every speed
+    weighted by those errors (:func:`weighted_slope`), and the lowest ``s`` over the speeds with
+    how far it lies above the MU threshold ``s_low``. The grid's Froude numbers (0.0224-0.357)
+    bracket the 0.134 and 0.274 that the paper's Figs. 7-9 quote, so this replaces runs there.
+    """
+    bs = _share_column(baseline.summary)
+    pts = _share_points(bs, ["config", "beta", "rpm"], pooled_spread(bs["under_share_rev_std"]))
+    rows = []
+    for (config, beta), col in pts.groupby(["config", "beta"], sort=True):
+        col = col.dropna(subset=["under_share"]).sort_values("rpm")
+        if len(col) < 2:
+            continue
+        fr = np.array([froude(r) for r in col["rpm"]])
+        k, se = weighted_slope(fr, col["under_share"].to_numpy(float), col["under_share_err"].to_numpy(float))
+        low = col.loc[col["under_share"].idxmin()]
+        rows.append({"config": config, "beta": beta, "n_speeds": len(col), "fr_min": fr[0], "fr_max": fr[-1],
+                     "s_first": col["under_share"].iloc[0], "s_first_err": col["under_share_err"].iloc[0],
+                     "s_last": col["under_share"].iloc[-1], "s_last_err": col["under_share_err"].iloc[-1],
+                     "slope": k, "slope_err": se, "s_min": low["under_share"], "s_min_rpm": low["rpm"],
+                     "gap_to_mu": low["under_share"] - s_low,
+                     "regimes": "/".join(sorted(set(col["regime"]))),
+                     "verdict": ("moves s" if abs(k) > SIGMAS * se else "within the noise")
+                                + ("" if abs(k) <= SIGMAS * se else
+                                   ", towards MU as Fr rises" if k < 0 else ", away from MU as Fr rises")})
+    return pd.DataFrame(rows, columns=["config", "beta", "n_speeds", "fr_min", "fr_max", "s_first", "s_first_err",
+                                       "s_last", "s_last_err", "slope", "slope_err", "s_min", "s_min_rpm",
+                                       "gap_to_mu", "regimes", "verdict"])
+
+
+def froude_markdown(effect: pd.DataFrame, s_low: float = 0.10) -> list[str]:
+    """The Froude section of the cause table (lines of Markdown; none without a column)."""
+    if effect.empty:
+        return []
+    out = ["## The Froude number, from the campaign's columns", "",
+           "Not a separate run: the campaign's own points at two or more speeds, same pipe and beta. ds/dFr is",
+           "a line through every speed, weighted by the points' errors. The grid's Froude numbers bracket",
+           "the 0.134 and 0.274 the paper quotes. 'lowest s' is the smallest under share over the speeds,",
+           f"the one a boundary to MU (s < {s_low:g}) would reach first.", "",
+           "| pipe | β | speeds (Fr) | calls | s at the slowest → fastest | ds/dFr | lowest s (rpm) | verdict |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in effect.itertuples():
+        out.append(f"| {r.config} | {r.beta:g} | {r.n_speeds} ({r.fr_min:.3f}-{r.fr_max:.3f}) | {r.regimes} | "
+                   f"{_pm(r.s_first, r.s_first_err)} → {_pm(r.s_last, r.s_last_err)} | "
+                   f"{_pm(r.slope, r.slope_err, 2, signed=True)} | {r.s_min:.3f} ({r.s_min_rpm:g}) | {r.verdict} |")
+    moved = effect[effect["verdict"].str.startswith("moves")]
+    out += ["", f"Over the grid's speeds, s moves with Fr at {len(moved)} of {len(effect)} (pipe, β) columns; "
+            f"its lowest value anywhere is {effect['s_min'].min():.3f}, "
+            f"{effect['gap_to_mu'].min():.3f} above the MU threshold.", ""]
+    return out
+
+
 def _threshold_distance(name: str, d: float) -> str:
     """A threshold's distance in beta at the local slope, stated only inside the fitted window:
     s(beta) is far from straight, so a line carried further says nothing."""
@@ -1498,7 +1560,7 @@ def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
 
 
 def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | None = None,
-                    s_low: float = 0.10, s_high: float = 0.90) -> str:
+                    s_low: float = 0.10, s_high: float = 0.90, froude_fx: pd.DataFrame | None = None) -> str:
     """The cause table: one row per cause, what it does to the under share at each point run, the
     iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
     lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
@@ -1548,6 +1610,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
                 f"{_pm(r.baseline_beta, math.nan, 2)} | {_pm(r.shift, r.shift_err, 2, signed=True)} | {r.verdict} |"
                 for r in bounds.itertuples()]
         out.append("")
+    if froude_fx is not None:
+        out += froude_markdown(froude_fx, s_low)
     if cpu_s:
         out += [f"Engine CPU of the cause runs: {cpu_s:.0f} core-s ({cpu_s / 3600:.2f} core-h).", ""]
     return "\n".join(out)
@@ -1742,7 +1806,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cause_study, baseline = load_study(a.src, one_fidelity=False), load_study(a.baseline)
         cpu = pd.to_numeric(cause_study.summary.get("cpu_s"), errors="coerce")
         text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
-                               float(np.nansum(cpu)) if cpu is not None else None)
+                               float(np.nansum(cpu)) if cpu is not None else None, froude_fx=froude_effect(baseline))
         print(text)
         if a.out:
             write_atomic(Path(a.out), text)

@@ -272,6 +272,33 @@ def test_cause_share_shift_averages_seeds(tmp_path):
     assert "(2 seeds)" in ps.causes_markdown(t, pd.DataFrame())
 
 
+def test_froude_effect_is_the_slope_over_the_speeds(tmp_path):
+    """s = 0.5 + 0.2 Fr at beta 1 over three speeds: the slope comes back, with the error a
+    weighted line's; a column at one speed is left out; a flat column is within the noise."""
+    rpms = (10.0, 20.0, 40.0)
+    base = [row(rpm=r, beta=1.0, under_share=0.5 + 0.2 * ps.froude(r), under_share_rev_std=0.01) for r in rpms]
+    base += [row(rpm=r, beta=2.0, under_share=0.4, under_share_rev_std=0.01) for r in rpms]
+    base += [row(rpm=20.0, beta=0.0, under_share=0.45, under_share_rev_std=0.01)]
+    fx = ps.froude_effect(study_of(base, tmp_path))
+    assert list(fx["beta"]) == [1.0, 2.0]
+    up, flat = fx.iloc[0], fx.iloc[1]
+    fr = np.array([ps.froude(r) for r in rpms])
+    assert up["slope"] == pytest.approx(0.2)
+    assert up["slope_err"] == pytest.approx(0.01 / math.sqrt(((fr - fr.mean()) ** 2).sum()))
+    assert up["verdict"] == "moves s, away from MU as Fr rises" and up["s_min_rpm"] == 10.0
+    assert flat["verdict"] == "within the noise" and flat["gap_to_mu"] == pytest.approx(0.3)
+    md = "\n".join(ps.froude_markdown(fx))
+    assert "+0.20 ± " in md and "1 of 2" in md and "0.300 above the MU threshold" in md
+
+
+def test_weighted_slope_two_points_and_many():
+    k, se = ps.weighted_slope(np.array([0.0, 2.0]), np.array([1.0, 0.0]), np.array([0.03, 0.04]))
+    assert (k, se) == (pytest.approx(-0.5), pytest.approx(0.025))
+    x = np.linspace(0, 1, 5)
+    k, se = ps.weighted_slope(x, 3 * x + 1, np.full(5, 0.1))
+    assert k == pytest.approx(3.0) and se == pytest.approx(0.1 / math.sqrt(((x - x.mean()) ** 2).sum()))
+
+
 # ------------------------------------------------------------------------------ figures
 
 
