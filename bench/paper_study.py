@@ -346,7 +346,9 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
 
 def collect(runs: Path, out: Path) -> dict[str, Any]:
     """summary.csv (the study summary with seed, fidelity and CPU per run) and profiles.csv of the
-    finished runs, into ``out`` (written atomically): the campaign's state, small enough to commit.
+    runs whose engine has stopped (done, failed or interrupted: a folder never started or still
+    running is left out), into ``out`` (written atomically): the campaign's state, small enough
+    to commit.
 
     What ``out`` already holds is the record and is kept: a run the folder no longer has (a
     session's disk lost, a campaign split over machines) stays as collected before, and a run
@@ -359,6 +361,8 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     folders = {str(r): read_run_folder(runs / str(r)) for r in full["run"]}
     for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s"):
         full[col] = [folders[str(r)][0].get(col) for r in full["run"]]
+    # a folder rendered ahead of its turn, or still running, is not yet part of the record
+    full = full[~full["state"].isin([None, "running"]) & full["state"].notna()].reset_index(drop=True)
     full["path"] = [f"RUNS/{r}" for r in full["run"]]  # no path of the machine it ran on
     profs = []
     for r in full["run"]:
@@ -433,8 +437,13 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
             left = [b for b in EXTENSION_BETAS if not fits(config, b)]
             done = {round(b, 3) for b in df[(df["config"] == config) & np.isclose(df["rpm"], rpm)]["beta"]}
             todo = [b for b in todo if round(b, 3) not in done]
-            tables += [_point_table(config, rpm, b) for b in todo]
             why = "no MU by beta 2" if called[called["regime"] == "MU"].empty else "only uncertain MU by beta 2"
+            ext = df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & (df["beta"] > 2 + 1e-9) & df["has_call"]]
+            ext_mu = ext[(ext["regime"] == "MU") & ext["uncertain"].map(lambda v: v is False)]
+            if not ext_mu.empty:
+                lines.append(f"{label}: {why}; MU at beta {min(ext_mu['beta']):g} (stage 2): no further extension")
+                continue
+            tables += [_point_table(config, rpm, b) for b in todo]
             lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo) or '(already there)'}"
                          + (f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""))
     return tables, lines

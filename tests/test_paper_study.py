@@ -177,6 +177,10 @@ def test_extension_rule():
     done = rows + [row(config="C2", rpm=10.0, beta=b) for b in (3.0, 4.0)]
     assert ("C2", 10.0, 3.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
                                      for t in ps.extension(pd.DataFrame(done))[0]}
+    # a certain MU at beta 3 brackets the boundary: beta 4 is not asked for
+    tables, lines = ps.extension(pd.DataFrame(rows + [row(config="C3", rpm=10.0, beta=3.0, regime="MU")]))
+    assert ("C3", 10.0, 4.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in tables}
+    assert "C3 10 rpm: only uncertain MU by beta 2; MU at beta 3 (stage 2): no further extension" in lines
 
 
 def test_rerun_selection():
@@ -388,7 +392,8 @@ def _fake_run(runs, name, src, cpu):
 
 def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     """A second session's folder of runs (the first one's disk lost) adds to the committed record:
-    runs no longer on disk stay, a run rendered anew but not yet run does not erase its call."""
+    runs no longer on disk stay, a run rendered anew but not yet run does not erase its call, and
+    folders never started or still running add no row."""
     src = ROOT / "docs" / "results" / "C2_rpm20_b0.50"
     out = tmp_path / "out"
     first = tmp_path / "first"
@@ -401,8 +406,14 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     _fake_run(second, "C2_fr0.358_b0.50", src, 50.0)
     (second / "C2_fr0.089_b1.00" / "analysis").mkdir(parents=True)  # rendered again, not run
     (second / "C2_fr0.089_b1.00" / "scene.toml").write_text((src / "scene.toml").read_text())
+    (second / "C2_fr0.201_b0.50").mkdir()  # rendered ahead of its turn: no status yet
+    (second / "C2_fr0.201_b0.50" / "scene.toml").write_text((src / "scene.toml").read_text())
+    _fake_run(second, "C2_fr0.022_b0.50", src, 10.0)
+    (second / "C2_fr0.022_b0.50" / "status.json").write_text('{"state": "running", "cpu_time_s": 10.0}')
     pd.DataFrame([row(run="C2_fr0.358_b0.50", rpm=40.0, beta=0.5),
-                  dict(row(run="C2_fr0.089_b1.00", beta=1.0), status="skipped", regime=None)]).drop(
+                  dict(row(run="C2_fr0.089_b1.00", beta=1.0), status="skipped", regime=None),
+                  dict(row(run="C2_fr0.201_b0.50", rpm=30.0, beta=0.5), status="skipped", regime=None),
+                  dict(row(run="C2_fr0.022_b0.50", rpm=10.0, beta=0.5), status="skipped", regime=None)]).drop(
         columns=["seed"]).to_csv(second / "summary.csv", index=False)
     info = ps.collect(second, out)
     got = pd.read_csv(out / "summary.csv").set_index("run")
