@@ -1385,23 +1385,25 @@ def _share_column(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-#: The half-width (in beta) of the window over which the baseline's local slope ds/dbeta is fitted:
-#: one grid step either side, because s(beta) is far from straight (steep below beta 0, flat above).
-SLOPE_WINDOW = 0.5
-
-
-def share_slope(column: pd.DataFrame, beta: float, window: float = SLOPE_WINDOW) -> tuple[float, float, int]:
+def share_slope(column: pd.DataFrame, beta: float) -> tuple[float, float, int, float, float]:
     """Local slope ``ds/dbeta`` of the under share at ``beta`` in one (pipe, speed) column of
-    points (:func:`_share_points`: one row per beta): a least-squares line through the betas
-    within ``window`` of it, weighted by the points' errors, with its standard error from them.
-    Returns ``(slope, se, n_betas)``; ``(nan, nan, n)`` with fewer than two betas."""
+    points (:func:`_share_points`: one row per beta): a line through the point and its nearest
+    neighbour in beta on each side (one grid step either side, 0.5 in stage 1 and 1 in stage 2,
+    because s(beta) is far from straight: steep below beta 0, flat above, steep again past 2),
+    weighted by the points' errors, with its standard error from them.
+    Returns ``(slope, se, n_betas, beta_lo, beta_hi)``, the last two the fitted span;
+    ``(nan, nan, n, nan, nan)`` with fewer than two betas."""
     col = column.dropna(subset=["under_share"]).sort_values("beta")
-    col = col[(col["beta"] - beta).abs() <= window + 1e-9]
+    b = col["beta"].to_numpy(float)
+    here = np.isclose(b, beta)
+    below, above = b[(b < beta) & ~here], b[(b > beta) & ~here]
+    keep = here | np.isin(b, [below.max()] if below.size else []) | np.isin(b, [above.min()] if above.size else [])
+    col = col[keep]
     n = len(col)
     if n < 2:
-        return math.nan, math.nan, n
+        return math.nan, math.nan, n, math.nan, math.nan
     k, se = weighted_slope(*(col[c].to_numpy(float) for c in ("beta", "under_share", "under_share_err")))
-    return k, se, n
+    return k, se, n, float(col["beta"].min()), float(col["beta"].max())
 
 
 def weighted_slope(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> tuple[float, float]:
@@ -1471,7 +1473,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
         if ref.empty:
             rows.append(row | {"verdict": "no baseline run at this point"})
             continue
-        k, k_se, n = share_slope(col, r.beta)
+        k, k_se, n, lo, hi = share_slope(col, r.beta)
         s0, e0 = float(ref["under_share"].iloc[0]), float(ref["under_share_err"].iloc[0])
         ds, ds_err = r.under_share - s0, math.hypot(r.under_share_err, e0)
         # a slope within two standard errors of zero gives no scale: s is flat in beta there
@@ -1481,14 +1483,15 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
         row |= {"baseline_n_seeds": int(ref["n_seeds"].iloc[0]), "baseline_s": s0, "baseline_s_err": e0,
                 "baseline_repose": float(ref["repose"].iloc[0]),
                 "ds": ds, "ds_err": ds_err, "slope": k, "slope_err": k_se,
-                "slope_n": n, "beta_shift": shift, "beta_shift_err": shift_err,
+                "slope_n": n, "slope_lo": lo, "slope_hi": hi, "beta_shift": shift, "beta_shift_err": shift_err,
                 "beta_to_mu": (s_low - s0) / k if steep else math.nan,
                 "beta_to_md": (s_high - s0) / k if steep else math.nan,
                 "verdict": ("changes the call" if r.regime != row["baseline_regime"] else
                             "moves s" if abs(ds) > SIGMAS * ds_err else "within the noise")}
         rows.append(row)
     cols = ["cause", "config", "rpm", "beta", "regime", "n_seeds", "baseline_regime", "baseline_n_seeds", "s",
-            "s_err", "baseline_s", "baseline_s_err", "repose", "baseline_repose", "ds", "ds_err", "slope", "slope_err", "slope_n", "beta_shift",
+            "s_err", "baseline_s", "baseline_s_err", "repose", "baseline_repose", "ds", "ds_err", "slope", "slope_err", "slope_n",
+            "slope_lo", "slope_hi", "beta_shift",
             "beta_shift_err", "beta_to_mu", "beta_to_md", "verdict"]
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
 
@@ -1549,12 +1552,13 @@ def froude_markdown(effect: pd.DataFrame, s_low: float = 0.10) -> list[str]:
     return out
 
 
-def _threshold_distance(name: str, d: float) -> str:
-    """A threshold's distance in beta at the local slope, stated only inside the fitted window:
-    s(beta) is far from straight, so a line carried further says nothing."""
-    if abs(d) <= SLOPE_WINDOW:
+def _threshold_distance(name: str, d: float, lo: float, hi: float) -> str:
+    """A threshold's distance ``d`` in beta at the local slope, stated only inside the fitted
+    span ``[lo, hi]`` (relative to the point): s(beta) is far from straight, so a line carried
+    further says nothing."""
+    if lo - 1e-9 <= d <= hi + 1e-9:
         return f"At that slope the {name} threshold lies {d:+.2f} in β from this point."
-    return f"The {name} threshold lies beyond the fitted window (a straight line would put it {d:+.1f} away)."
+    return f"The {name} threshold lies beyond the fitted span (a straight line would put it {d:+.1f} away)."
 
 
 def _seeds(n: float) -> str:
@@ -1595,7 +1599,7 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
            "pooled over all runs, since a two-revolution run's own spread is a one-degree-of-freedom",
            "estimate) and the seed spread where there are two seeds, in quadrature. The iso-share shift is",
            "-ds / k, with k = ds/dbeta the baseline's local slope",
-           f"(a line through the betas within {SLOPE_WINDOW:g} of the point, weighted by their errors). It is",
+           "(a line through the point and its nearest neighbour in β on each side, weighted by their errors). It is",
            "how far in beta the lines of constant s, and so the boundaries, move to first order. A",
            "positive shift moves them to higher beta. Where k is within two standard errors of zero, s",
            "is flat in beta and sets no scale (n/a): ds alone is the measurement. The surface angle is",
@@ -1606,11 +1610,13 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
         if not cols.empty:
             out += ["Baseline columns (the scale against which a shift is read):", ""]
             for r in cols.itertuples():
-                far = (" ".join(_threshold_distance(name, d) for name, d in (("MU", r.beta_to_mu), ("MD", r.beta_to_md)))
+                far = (" ".join(_threshold_distance(name, d, r.slope_lo - r.beta, r.slope_hi - r.beta)
+                                for name, d in (("MU", r.beta_to_mu), ("MD", r.beta_to_md)))
                        if np.isfinite(r.beta_to_mu) else
                        "The slope is within two standard errors of zero: s is flat in β here.")
                 out.append(f"- {r.config} {r.rpm:g} rpm, β {r.beta:g}: s = {_pm(r.baseline_s, r.baseline_s_err)}, "
-                           f"k = {_pm(r.slope, r.slope_err)} per unit β over {r.slope_n} betas. {far}")
+                           f"k = {_pm(r.slope, r.slope_err)} per unit β over {r.slope_n} betas "
+                           f"(β {r.slope_lo:g} to {r.slope_hi:g}). {far}")
             out.append("")
     if not bounds.empty:
         out += ["Boundaries bracketed by the cause runs:", "",

@@ -295,6 +295,21 @@ def test_froude_effect_is_the_slope_over_the_speeds(tmp_path):
     assert "+0.20 ± " in md and "1 of 2" in md and "0.300 above the MU threshold" in md
 
 
+def test_share_slope_takes_one_neighbour_each_side():
+    """Stage 1's step is 0.5 and stage 2's is 1: the local slope at beta 3 spans 2 to 4, at the
+    column's end only the one neighbour, and a far beta never enters."""
+    betas = list(ps.BETAS) + [3.0, 4.0]
+    s = [0.9 if b < 0 else 0.5 if b <= 2 else 0.5 - 0.2 * (b - 2) for b in betas]
+    col = pd.DataFrame({"beta": betas, "under_share": s, "under_share_err": 0.01})
+    k, se, n, lo, hi = ps.share_slope(col, 3.0)
+    assert (n, lo, hi) == (3, 2.0, 4.0) and k == pytest.approx(-0.2) and se == pytest.approx(0.01 / math.sqrt(2))
+    k, _, n, lo, hi = ps.share_slope(col, 4.0)
+    assert (n, lo, hi) == (2, 3.0, 4.0) and k == pytest.approx(-0.2)
+    k, _, n, lo, hi = ps.share_slope(col, 1.0)
+    assert (n, lo, hi) == (3, 0.5, 1.5) and k == pytest.approx(0.0)
+    assert ps.share_slope(col[col["beta"] == 1.0], 1.0)[2] == 1
+
+
 def test_weighted_slope_two_points_and_many():
     k, se = ps.weighted_slope(np.array([0.0, 2.0]), np.array([1.0, 0.0]), np.array([0.03, 0.04]))
     assert (k, se) == (pytest.approx(-0.5), pytest.approx(0.025))
