@@ -50,6 +50,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
+from drumlig.analyse.regime import RegimeOptions
 from drumlig.files import write_atomic, write_csv_atomic
 
 # ----------------------------------------------------------------------------------- the plan
@@ -531,6 +532,8 @@ def points(study: Study) -> pd.DataFrame:
             rev = grp[err].astype(float).fillna(0.0) if err else pd.Series(WIDTH_ERR if m == "zone3_extent" else
                                                                               BIN_WIDTH / 2, index=grp.index)
             r[m], r[m + "_err"] = seed_mean(v, rev)
+        share = pd.to_numeric(grp.get("under_share", pd.Series(math.nan, index=grp.index)), errors="coerce")
+        r["under_share"] = float(share.mean()) if share.notna().any() else math.nan
         regimes = set(grp["regime"])
         r["regime"] = regimes.pop() if len(regimes) == 1 else "split"
         r["uncertain"] = bool(grp["uncertain"].map(lambda v: v is not False).any()) or r["regime"] == "split"
@@ -538,7 +541,7 @@ def points(study: Study) -> pd.DataFrame:
         rows.append(r)
     cols = ["config", "rpm", "beta", "ratio", "froude", "n_seeds", "runs"] + [
         c for m in ("zone1_peak", "zone2_peak", "zone3_extent", "zone1_angle", "zone2_angle") for c in (m, m + "_err")
-    ] + ["regime", "uncertain", "uncertain_recorded"]
+    ] + ["under_share", "regime", "uncertain", "uncertain_recorded"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -563,22 +566,46 @@ def point_profile(study: Study, runs: Iterable[str]) -> pd.DataFrame | None:
     return pd.DataFrame(out)
 
 
+#: The under-share thresholds of the regime call (drumlig's defaults), by boundary.
+SHARE_THRESHOLDS = {"BF|MU": RegimeOptions().s_low, "MD|BF": RegimeOptions().s_high}
+
+
 def boundaries(pts: pd.DataFrame) -> pd.DataFrame:
     """Regime changes along beta in each (pipe, speed) column: the midpoint between the two calls
-    and half their distance as its error bar."""
+    and half their distance as its error bar; and ``beta_iso``, where the under share crosses the
+    call's threshold (:data:`SHARE_THRESHOLDS`) on a straight line between the two points: a
+    sharper estimate where s is near straight over the step (NaN where the two shares do not
+    straddle the threshold, e.g. a call made by the second criterion)."""
     rows = []
     for (config, rpm), col in pts[pts["regime"].isin(REGIMES)].groupby(["config", "rpm"], sort=True):
         col = col.sort_values("beta")
         b, reg, uns = col["beta"].to_numpy(float), col["regime"].to_list(), col["uncertain"].to_list()
+        s = (col["under_share"] if "under_share" in col else pd.Series(math.nan, index=col.index)).to_numpy(float)
         for i in range(len(b) - 1):
             if reg[i] != reg[i + 1]:
+                kind = f"{reg[i]}|{reg[i + 1]}"
                 rows.append({"config": config, "rpm": rpm, "ratio": float(col["ratio"].iloc[0]),
                              "froude": float(col["froude"].iloc[0]), "lower": reg[i], "upper": reg[i + 1],
-                             "kind": f"{reg[i]}|{reg[i + 1]}", "beta": (b[i] + b[i + 1]) / 2,
+                             "kind": kind, "beta": (b[i] + b[i + 1]) / 2,
                              "err": (b[i + 1] - b[i]) / 2, "sd": (b[i + 1] - b[i]) / math.sqrt(12.0),
+                             "beta_iso": _crossing(b[i:i + 2], s[i:i + 2], SHARE_THRESHOLDS.get(kind, math.nan)),
                              "uncertain": bool(uns[i] or uns[i + 1])})
     return pd.DataFrame(rows, columns=["config", "rpm", "ratio", "froude", "lower", "upper", "kind", "beta", "err",
-                                       "sd", "uncertain"])
+                                       "sd", "beta_iso", "uncertain"])
+
+
+def _boundary_text(r: Any) -> str:
+    """One boundary of :func:`boundaries` in words: its bracket, and where s crosses the threshold."""
+    iso = f" (s crosses {SHARE_THRESHOLDS[r.kind]:g} at {r.beta_iso:.2f})" if np.isfinite(r.beta_iso) else ""
+    return f"{r.config} {r.rpm:g} rpm: {_fmt_err(r.beta, r.err)}{iso}"
+
+
+def _crossing(b: np.ndarray, s: np.ndarray, level: float) -> float:
+    """Where the straight line through ``(b[0], s[0])`` and ``(b[1], s[1])`` reaches ``level``;
+    NaN unless the two values straddle it."""
+    if not (np.all(np.isfinite(s)) and np.isfinite(level)) or (s[0] - level) * (s[1] - level) > 0 or s[0] == s[1]:
+        return math.nan
+    return float(b[0] + (level - s[0]) / (s[1] - s[0]) * (b[1] - b[0]))
 
 
 # ----------------------------------------------------------------------------------- tests of claims
@@ -750,7 +777,7 @@ def claims(study: Study) -> list[Claim]:
     bnd = boundaries(pts)
     top = bnd[bnd["kind"] == "BF|MU"].sort_values("beta").groupby(["config", "rpm"]).tail(1)
     top = top.assign(pipe=1.0 / top["ratio"].astype(float), bnd=top["beta"], bnd_err=top["sd"])
-    desc = "; ".join(f"{r.config} {r.rpm:g} rpm: {_fmt_err(r.beta, r.err)}" for r in top.itertuples())
+    desc = "; ".join(_boundary_text(r) for r in top.itertuples())
     no_mu = sorted(f"{c} {r:g} rpm" for (c, r), col in pts.groupby(["config", "rpm"])
                    if "MU" not in set(col["regime"])) if not pts.empty else []
     c = _trend_claim("bf_lower_for_bigger_pipe", "3.1", "bigger pipes reach Biflow at lower beta (the BF/MU "
@@ -759,7 +786,7 @@ def claims(study: Study) -> list[Claim]:
                      "their step; its standard error step/sqrt(12), uniform in the bracket); two pipes at one "
                      "speed suffice", min_x=2)
     low = bnd[bnd["kind"] == "MD|BF"]
-    low_desc = "; ".join(f"{r.config} {r.rpm:g} rpm: {_fmt_err(r.beta, r.err)}" for r in low.itertuples())
+    low_desc = "; ".join(_boundary_text(r) for r in low.itertuples())
     c.measured = (f"BF/MU boundary: {desc or 'none bracketed'}" + (f"; no MU in {', '.join(no_mu)}" if no_mu else "")
                   + f". {c.measured}. (MD/BF boundary, for reference: {low_desc or 'none bracketed'})")
     out.append(c)
@@ -1367,14 +1394,17 @@ def cause_shifts(cause_study: Study, baseline: Study) -> pd.DataFrame:
             ref = base_b[(base_b["config"] == r.config) & np.isclose(base_b["rpm"], rpm) & (base_b["kind"] == r.kind)]
             shift = r.beta - ref["beta"].iloc[0] if not ref.empty else math.nan
             err = math.hypot(r.err, ref["err"].iloc[0]) if not ref.empty else math.nan
+            base_iso = ref["beta_iso"].iloc[0] if not ref.empty else math.nan
             rows.append({"cause": cause, "what": CAUSES.get(cause, ("?", {}))[0], "config": r.config,
                          "froude": r.froude, "boundary": r.kind, "beta": r.beta, "beta_err": r.err,
                          "baseline_beta": ref["beta"].iloc[0] if not ref.empty else math.nan,
-                         "shift": shift, "shift_err": err,
+                         "shift": shift, "shift_err": err, "beta_iso": r.beta_iso, "baseline_beta_iso": base_iso,
+                         "iso_shift": r.beta_iso - base_iso,
                          "verdict": ("no baseline boundary" if ref.empty else
                                      "shifts" if abs(shift) > err + 1e-12 else "within the step")})
     return pd.DataFrame(rows, columns=["cause", "what", "config", "froude", "boundary", "beta", "beta_err",
-                                       "baseline_beta", "shift", "shift_err", "verdict"])
+                                       "baseline_beta", "shift", "shift_err", "beta_iso", "baseline_beta_iso",
+                                       "iso_shift", "verdict"])
 
 
 def _share_column(df: pd.DataFrame) -> pd.DataFrame:
@@ -1619,10 +1649,15 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
                            f"(β {r.slope_lo:g} to {r.slope_hi:g}). {far}")
             out.append("")
     if not bounds.empty:
-        out += ["Boundaries bracketed by the cause runs:", "",
-                "| cause | config | Fr | boundary | beta | baseline beta | shift | verdict |", "|---|---|---|---|---|---|---|---|"]
-        out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {r.boundary} | {_pm(r.beta, r.beta_err, 2)} | "
-                f"{_pm(r.baseline_beta, math.nan, 2)} | {_pm(r.shift, r.shift_err, 2, signed=True)} | {r.verdict} |"
+        out += ["Boundaries bracketed by the cause runs (beta: the midpoint of the two calls, ± half their step; "
+                "s crossing: where s reaches the call's threshold on a line between them):", "",
+                "| cause | config | Fr | boundary | beta | baseline beta | shift | s crossing (baseline → cause) | "
+                "its shift | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
+        out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {r.boundary.replace('|', chr(92) + '|')} | "
+                f"{_pm(r.beta, r.beta_err, 2)} | "
+                f"{_pm(r.baseline_beta, math.nan, 2)} | {_pm(r.shift, r.shift_err, 2, signed=True)} | "
+                f"{_pm(r.baseline_beta_iso, math.nan, 2)} → {_pm(r.beta_iso, math.nan, 2)} | "
+                f"{_pm(r.iso_shift, math.nan, 2, signed=True)} | {r.verdict} |"
                 for r in bounds.itertuples()]
         out.append("")
     if froude_fx is not None:

@@ -226,6 +226,25 @@ def test_cause_shift(tmp_path):
     assert r["cause"] == "slab" and r["shift"] == pytest.approx(-1.0) and r["verdict"] == "shifts"
 
 
+def test_boundary_where_the_share_crosses_its_threshold(tmp_path):
+    """BF at beta 3 (s 0.3) and MU at 4 (s 0.05): the bracket's midpoint is 3.5, and s reaches
+    0.1 at 3.8 on the line between them; a cause whose s crosses at 3.6 shifts it by -0.2."""
+    base = [row(beta=3.0, regime="BF", under_share=0.30), row(beta=4.0, regime="MU", under_share=0.05),
+            row(beta=-1.0, regime="MD", under_share=0.99), row(beta=-0.5, regime="BF", under_share=0.60)]
+    b = ps.boundaries(ps.points(study_of(base, tmp_path))).set_index("kind")
+    assert b.loc["BF|MU", "beta"] == 3.5 and b.loc["BF|MU", "beta_iso"] == pytest.approx(3.8)
+    assert b.loc["MD|BF", "beta_iso"] == pytest.approx(-1.0 + 0.5 * 0.09 / 0.39)
+    cause = [row(beta=3.0, regime="BF", under_share=0.25, run="cause-slab_C2_rpm20_b3.00"),
+             row(beta=4.0, regime="MU", under_share=0.0, run="cause-slab_C2_rpm20_b4.00")]
+    shifts = ps.cause_shifts(study_of(cause, tmp_path, name="c.csv"), study_of(base, tmp_path, name="b.csv"))
+    r = shifts.iloc[0]
+    assert r["shift"] == 0.0 and r["iso_shift"] == pytest.approx(-0.2)
+    md = ps.causes_markdown(pd.DataFrame(columns=["cause"]), shifts)
+    assert "| BF\\|MU |" in md and "3.80 → 3.60" in md
+    # a call the shares do not straddle (made by the second criterion) has no crossing
+    assert math.isnan(ps._crossing(np.array([0.0, 1.0]), np.array([0.3, 0.2]), 0.1))
+
+
 def test_cause_share_shift_is_the_iso_share_move(tmp_path):
     """Baseline s = 0.6 - 0.1 beta (no boundary on the grid); a cause lowering s by 0.2 at beta 2
     moves the lines of constant s, and the MU boundary, by -ds/k = -2 in beta; one within its
