@@ -445,8 +445,12 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                 lines.append(f"{label}: {why}; MU at beta {min(ext_mu['beta']):g} (stage 2): no further extension")
                 continue
             tables += [_point_table(config, rpm, b) for b in todo]
-            lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo) or '(already there)'}"
-                         + (f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""))
+            leaves = f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""
+            if not todo:
+                lines.append(f"{label}: {why}, nor by beta {_tag(max(done))} (stage 2 run): "
+                             f"the column is Biflow up to the fills the grid allows{leaves}")
+                continue
+            lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo)}{leaves}")
     return tables, lines
 
 

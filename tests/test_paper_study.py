@@ -177,6 +177,8 @@ def test_extension_rule():
     done = rows + [row(config="C2", rpm=10.0, beta=b) for b in (3.0, 4.0)]
     assert ("C2", 10.0, 3.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
                                      for t in ps.extension(pd.DataFrame(done))[0]}
+    assert any(l.startswith("C2 10 rpm: no MU by beta 2, nor by beta 4 (stage 2 run)")
+               for l in ps.extension(pd.DataFrame(done))[1])
     # a certain MU at beta 3 brackets the boundary: beta 4 is not asked for
     tables, lines = ps.extension(pd.DataFrame(rows + [row(config="C3", rpm=10.0, beta=3.0, regime="MU")]))
     assert ("C3", 10.0, 4.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in tables}
