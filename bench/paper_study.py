@@ -1556,9 +1556,8 @@ def froude_effect(baseline: Study, s_low: float = 0.10) -> pd.DataFrame:
                      "slope": k, "slope_err": se, "s_min": low["under_share"], "s_min_rpm": low["rpm"],
                      "gap_to_mu": low["under_share"] - s_low,
                      "regimes": "/".join(sorted(set(col["regime"]))),
-                     "verdict": ("moves s" if abs(k) > SIGMAS * se else "within the noise")
-                                + ("" if abs(k) <= SIGMAS * se else
-                                   ", towards MU as Fr rises" if k < 0 else ", away from MU as Fr rises")})
+                     "verdict": ("within the noise" if abs(k) <= SIGMAS * se else
+                                 "s falls as Fr rises" if k < 0 else "s rises as Fr rises")})
     return pd.DataFrame(rows, columns=["config", "beta", "n_speeds", "fr_min", "fr_max", "s_first", "s_first_err",
                                        "s_last", "s_last_err", "slope", "slope_err", "s_min", "s_min_rpm",
                                        "gap_to_mu", "regimes", "verdict"])
@@ -1570,19 +1569,22 @@ def froude_markdown(effect: pd.DataFrame, s_low: float = 0.10) -> list[str]:
         return []
     out = ["## The Froude number, from the campaign's columns", "",
            "Not a separate run: the campaign's own points at two or more speeds, same pipe and beta. ds/dFr is",
-           "a line through every speed, weighted by the points' errors. The grid's Froude numbers bracket",
-           "the 0.134 and 0.274 the paper quotes. 'lowest s' is the smallest under share over the speeds,",
-           f"the one a boundary to MU (s < {s_low:g}) would reach first.", "",
+           "a line through every speed, weighted by the points' errors: a summary of the direction only, since",
+           "s is far from straight in Fr near a threshold. The grid's Froude numbers bracket the 0.134 and",
+           "0.274 the paper quotes. 'lowest s' is the smallest under share over the speeds, the one a",
+           f"boundary to MU (s < {s_low:g}) would reach first.", "",
            "| pipe | β | speeds (Fr) | calls | s at the slowest → fastest | ds/dFr | lowest s (rpm) | verdict |",
            "|---|---|---|---|---|---|---|---|"]
     for r in effect.itertuples():
         out.append(f"| {r.config} | {r.beta:g} | {r.n_speeds} ({r.fr_min:.3f}-{r.fr_max:.3f}) | {r.regimes} | "
                    f"{_pm(r.s_first, r.s_first_err)} → {_pm(r.s_last, r.s_last_err)} | "
                    f"{_pm(r.slope, r.slope_err, 2, signed=True)} | {r.s_min:.3f} ({r.s_min_rpm:g}) | {r.verdict} |")
-    moved = effect[effect["verdict"].str.startswith("moves")]
-    out += ["", f"Over the grid's speeds, s moves with Fr at {len(moved)} of {len(effect)} (pipe, β) columns; "
-            f"its lowest value anywhere is {effect['s_min'].min():.3f}, "
-            f"{effect['gap_to_mu'].min():.3f} above the MU threshold.", ""]
+    moved = effect[effect["verdict"] != "within the noise"]
+    low = effect.loc[effect["s_min"].idxmin()]
+    out += ["", f"Over the grid's speeds, s moves with Fr at {len(moved)} of {len(effect)} (pipe, β) columns "
+            f"({(moved['slope'] > 0).sum()} rising, {(moved['slope'] < 0).sum()} falling); its lowest value is "
+            f"{low['s_min']:.3f} ({low['config']} {low['s_min_rpm']:g} rpm β {low['beta']:g}), "
+            f"{'below' if low['gap_to_mu'] < 0 else 'above'} the MU threshold by {abs(low['gap_to_mu']):.3f}.", ""]
     return out
 
 

@@ -310,10 +310,11 @@ def test_froude_effect_is_the_slope_over_the_speeds(tmp_path):
     fr = np.array([ps.froude(r) for r in rpms])
     assert up["slope"] == pytest.approx(0.2)
     assert up["slope_err"] == pytest.approx(0.01 / math.sqrt(((fr - fr.mean()) ** 2).sum()))
-    assert up["verdict"] == "moves s, away from MU as Fr rises" and up["s_min_rpm"] == 10.0
+    assert up["verdict"] == "s rises as Fr rises" and up["s_min_rpm"] == 10.0
     assert flat["verdict"] == "within the noise" and flat["gap_to_mu"] == pytest.approx(0.3)
     md = "\n".join(ps.froude_markdown(fx))
-    assert "+0.20 ± " in md and "1 of 2" in md and "0.300 above the MU threshold" in md
+    assert "+0.20 ± " in md and "1 of 2" in md and "(1 rising, 0 falling)" in md
+    assert "0.400 (C2 10 rpm β 2), above the MU threshold by 0.300" in md
 
 
 def test_share_slope_takes_one_neighbour_each_side():
