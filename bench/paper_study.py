@@ -1067,11 +1067,14 @@ def fig3(study: Study, out: Path, plan: bool = True) -> FigureResult:
         for kind, grp in (b.groupby("kind") if not b.empty else []):
             ls = {"BF|MU": "--", "MD|BF": ":"}.get(kind, "-.")
             grp = grp.sort_values("froude")
-            # a short bar at each measured boundary, joined across speeds where it is measured at both
+            # a short bar at each measured boundary and a diamond where s crosses the call's
+            # threshold; joined across speeds through the crossing (the sharper estimate) where there is one
             for r in grp.itertuples():
                 ax.plot([r.froude / 1.12, r.froude * 1.12], [r.beta, r.beta], color="k", lw=1.4, ls="-")
+            ax.scatter(grp["froude"], grp["beta_iso"], marker="D", s=14, facecolors="none", edgecolors="k",
+                       lw=0.8, zorder=4)
             if len(grp) > 1:
-                ax.plot(grp["froude"], grp["beta"], color="k", lw=0.9, ls=ls)
+                ax.plot(grp["froude"], grp["beta_iso"].fillna(grp["beta"]), color="k", lw=0.9, ls=ls)
         ax.set_xscale("log")
         ax.set_xticks(frs, [f"{f:.3g}" for f in frs], fontsize=7)
         ax.minorticks_off()
@@ -1085,6 +1088,7 @@ def fig3(study: Study, out: Path, plan: bool = True) -> FigureResult:
     handles += [Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="uncertain call (hollow)"),
                 Line2D([], [], ls="", marker="x", color="k", label="seeds disagree"),
                 Line2D([], [], color="k", lw=1.4, label="boundary (midpoint of two calls)"),
+                Line2D([], [], ls="", marker="D", ms=4, mfc="none", mec="k", label="where s crosses the threshold"),
                 Line2D([], [], color="k", lw=0.9, ls="--", label="BF/MU boundary"),
                 Line2D([], [], color="k", lw=0.9, ls=":", label="MD/BF boundary")]
     if plan:

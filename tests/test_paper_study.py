@@ -356,6 +356,17 @@ def synthetic_profiles(runs):
     return pd.concat(out, ignore_index=True)
 
 
+def test_fig3_marks_where_the_share_crosses(tmp_path, monkeypatch):
+    """The boundary's crossing (s 0.3 at beta 3, 0.05 at 4: 3.8) is drawn as its own marker."""
+    monkeypatch.setattr(ps, "DPI", 50)
+    rows = [row(beta=3.0, under_share=0.30), row(beta=4.0, regime="MU", under_share=0.05)]
+    r = ps.fig3(study_of(rows, tmp_path), tmp_path / "figs")
+    c2 = r.fig.axes[list(ps.CONFIGS).index("C2")]
+    offsets = np.concatenate([c.get_offsets() for c in c2.collections if len(c.get_offsets())])
+    assert any(np.allclose(o, [ps.froude(20.0), 3.8]) for o in offsets)
+    assert "where s crosses the threshold" in [t.get_text() for t in r.fig.legends[0].get_texts()]
+
+
 def test_figures_exist_with_labelled_axes(tmp_path, monkeypatch):
     monkeypatch.setattr(ps, "DPI", 50)  # small PNGs: the test checks files and labels, not pixels
     rows = [row(rpm=rpm, beta=b, uncertain=(b == 0.0)) for rpm in (10.0, 20.0) for b in (0.0, 0.5, 1.0)]
