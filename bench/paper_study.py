@@ -347,9 +347,9 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
 
 def collect(runs: Path, out: Path) -> dict[str, Any]:
     """summary.csv (the study summary with seed, fidelity and CPU per run) and profiles.csv of the
-    runs whose engine has stopped (done, failed or interrupted: a folder never started or still
-    running is left out), into ``out`` (written atomically): the campaign's state, small enough
-    to commit.
+    runs with a regime call or whose engine has stopped (done, failed or interrupted: a folder
+    never started or still running is left out), into ``out`` (written atomically): the
+    campaign's state, small enough to commit.
 
     What ``out`` already holds is the record and is kept: a run the folder no longer has (a
     session's disk lost, a campaign split over machines) stays as collected before, and a run
@@ -362,8 +362,11 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     folders = {str(r): read_run_folder(runs / str(r)) for r in full["run"]}
     for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s"):
         full[col] = [folders[str(r)][0].get(col) for r in full["run"]]
-    # a folder rendered ahead of its turn, or still running, is not yet part of the record
-    full = full[~full["state"].isin([None, "running"]) & full["state"].notna()].reset_index(drop=True)
+    # a folder rendered ahead of its turn, or still running, is not yet part of the record; a
+    # row with a call always is (its status.json may be lost, or stale after a hard kill)
+    state = full["state"]
+    stopped = state.notna() & (state != "running")
+    full = full[stopped.to_numpy() | _normalise(full)["has_call"].to_numpy()].reset_index(drop=True)
     full["path"] = [f"RUNS/{r}" for r in full["run"]]  # no path of the machine it ran on
     profs = []
     for r in full["run"]:
@@ -436,7 +439,8 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                 continue
             todo = [b for b in EXTENSION_BETAS if fits(config, b)]
             left = [b for b in EXTENSION_BETAS if not fits(config, b)]
-            done = {round(b, 3) for b in df[(df["config"] == config) & np.isclose(df["rpm"], rpm)]["beta"]}
+            # a stage-2 point counts as run once it has a call (a failed one is planned again)
+            done = {round(b, 3) for b in df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & df["has_call"]]["beta"]}
             todo = [b for b in todo if round(b, 3) not in done]
             why = "no MU by beta 2" if called[called["regime"] == "MU"].empty else "only uncertain MU by beta 2"
             ext = df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & (df["beta"] > 2 + 1e-9) & df["has_call"]]
@@ -447,8 +451,11 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
             tables += [_point_table(config, rpm, b) for b in todo]
             leaves = f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""
             if not todo:
-                lines.append(f"{label}: {why}, nor by beta {_tag(max(done))} (stage 2 run): "
-                             f"the column is Biflow up to the fills the grid allows{leaves}")
+                calls = ", ".join(f"beta {_tag(r.beta)} {r.regime}" + ("" if r.uncertain is False else " (uncertain)")
+                                  for r in ext.sort_values("beta").itertuples())
+                all_bf = (ext["regime"] == "BF").all() and ext["uncertain"].map(lambda v: v is False).all()
+                lines.append(f"{label}: {why}; stage 2 run ({calls})"
+                             + (": the column is Biflow up to the fills the grid allows" if all_bf else "") + leaves)
                 continue
             lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo)}{leaves}")
     return tables, lines
@@ -570,16 +577,23 @@ def point_profile(study: Study, runs: Iterable[str]) -> pd.DataFrame | None:
     return pd.DataFrame(out)
 
 
-#: The under-share thresholds of the regime call (drumlig's defaults), by boundary.
-SHARE_THRESHOLDS = {"BF|MU": RegimeOptions().s_low, "MD|BF": RegimeOptions().s_high}
+#: The under-share thresholds of the regime call (drumlig's defaults: MU below S_LOW, MD above S_HIGH).
+S_LOW, S_HIGH = RegimeOptions().s_low, RegimeOptions().s_high
+
+
+def share_threshold(kind: str) -> float:
+    """The under share at which a boundary ``'A|B'`` lies, whichever way round: S_LOW between
+    BF and MU, S_HIGH between MD and BF; NaN for MD|MU, which no single threshold separates."""
+    return {frozenset(("BF", "MU")): S_LOW, frozenset(("MD", "BF")): S_HIGH}.get(frozenset(kind.split("|")), math.nan)
 
 
 def boundaries(pts: pd.DataFrame) -> pd.DataFrame:
     """Regime changes along beta in each (pipe, speed) column: the midpoint between the two calls
     and half their distance as its error bar; and ``beta_iso``, where the under share crosses the
-    call's threshold (:data:`SHARE_THRESHOLDS`) on a straight line between the two points: a
-    sharper estimate where s is near straight over the step (NaN where the two shares do not
-    straddle the threshold, e.g. a call made by the second criterion)."""
+    call's threshold (:func:`share_threshold`) on a straight line between the two points: a
+    sharper estimate where s is near straight over the step, with no error bar of its own (it lies
+    inside the bracket by construction); NaN where the two shares do not straddle the threshold,
+    e.g. a call made by the second criterion."""
     rows = []
     for (config, rpm), col in pts[pts["regime"].isin(REGIMES)].groupby(["config", "rpm"], sort=True):
         col = col.sort_values("beta")
@@ -592,7 +606,7 @@ def boundaries(pts: pd.DataFrame) -> pd.DataFrame:
                              "froude": float(col["froude"].iloc[0]), "lower": reg[i], "upper": reg[i + 1],
                              "kind": kind, "beta": (b[i] + b[i + 1]) / 2,
                              "err": (b[i + 1] - b[i]) / 2, "sd": (b[i + 1] - b[i]) / math.sqrt(12.0),
-                             "beta_iso": _crossing(b[i:i + 2], s[i:i + 2], SHARE_THRESHOLDS.get(kind, math.nan)),
+                             "beta_iso": _crossing(b[i:i + 2], s[i:i + 2], share_threshold(kind)),
                              "uncertain": bool(uns[i] or uns[i + 1])})
     return pd.DataFrame(rows, columns=["config", "rpm", "ratio", "froude", "lower", "upper", "kind", "beta", "err",
                                        "sd", "beta_iso", "uncertain"])
@@ -600,7 +614,7 @@ def boundaries(pts: pd.DataFrame) -> pd.DataFrame:
 
 def _boundary_text(r: Any) -> str:
     """One boundary of :func:`boundaries` in words: its bracket, and where s crosses the threshold."""
-    iso = f" (s crosses {SHARE_THRESHOLDS[r.kind]:g} at {r.beta_iso:.2f})" if np.isfinite(r.beta_iso) else ""
+    iso = f" (s crosses {share_threshold(r.kind):g} at {r.beta_iso:.2f})" if np.isfinite(r.beta_iso) else ""
     return f"{r.config} {r.rpm:g} rpm: {_fmt_err(r.beta, r.err)}{iso}"
 
 
@@ -988,7 +1002,9 @@ def _save(fig, out: Path, name: str) -> list[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".{ext}", dir=out)
         os.close(fd)
         try:
-            fig.savefig(tmp, dpi=DPI, bbox_inches="tight", pad_inches=0.05)
+            # no creation date in the file: a figure redrawn from the same record is byte-identical
+            meta = {"CreationDate": None} if ext == "pdf" else {}
+            fig.savefig(tmp, dpi=DPI, bbox_inches="tight", pad_inches=0.05, metadata=meta)
             os.chmod(tmp, 0o644)
             os.replace(tmp, target)
         except BaseException:
@@ -1074,7 +1090,9 @@ def fig3(study: Study, out: Path, plan: bool = True) -> FigureResult:
             ax.scatter(grp["froude"], grp["beta_iso"], marker="D", s=14, facecolors="none", edgecolors="k",
                        lw=0.8, zorder=4)
             if len(grp) > 1:
-                ax.plot(grp["froude"], grp["beta_iso"].fillna(grp["beta"]), color="k", lw=0.9, ls=ls)
+                # one estimator along the line: the crossings where every speed has one, else the midpoints
+                y = grp["beta_iso"] if grp["beta_iso"].notna().all() else grp["beta"]
+                ax.plot(grp["froude"], y, color="k", lw=0.9, ls=ls)
         ax.set_xscale("log")
         ax.set_xticks(frs, [f"{f:.3g}" for f in frs], fontsize=7)
         ax.minorticks_off()
@@ -1434,6 +1452,8 @@ def share_slope(column: pd.DataFrame, beta: float) -> tuple[float, float, int, f
     col = column.dropna(subset=["under_share"]).sort_values("beta")
     b = col["beta"].to_numpy(float)
     here = np.isclose(b, beta)
+    if not here.any():  # no point to take the slope at: a secant of its neighbours would pass for one
+        return math.nan, math.nan, 0, math.nan, math.nan
     below, above = b[(b < beta) & ~here], b[(b > beta) & ~here]
     keep = here | np.isin(b, [below.max()] if below.size else []) | np.isin(b, [above.min()] if above.size else [])
     col = col[keep]
@@ -1447,11 +1467,16 @@ def share_slope(column: pd.DataFrame, beta: float) -> tuple[float, float, int, f
 def weighted_slope(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> tuple[float, float]:
     """Slope of the least-squares line through ``(x, y)`` (shape ``(n,)``, ``n >= 2``) weighted
     by the errors ``sd``, and its standard error from those errors (not from the scatter: with
-    two to four points the scatter is no estimate)."""
+    two to four points the scatter is no estimate); the error is NaN where an error is zero or
+    missing, so no verdict is drawn from it."""
     if len(x) == 2:
-        return float((y[1] - y[0]) / (x[1] - x[0])), float(math.hypot(sd[0], sd[1]) / abs(x[1] - x[0]))
-    (k, _), cov = np.polyfit(x, y, 1, w=1.0 / sd, cov="unscaled")
-    return float(k), float(math.sqrt(cov[0, 0]))
+        k, se = (y[1] - y[0]) / (x[1] - x[0]), math.hypot(sd[0], sd[1]) / abs(x[1] - x[0])
+    elif np.all(np.isfinite(sd) & (sd > 0)):
+        (k, _), cov = np.polyfit(x, y, 1, w=1.0 / sd, cov="unscaled")
+        se = math.sqrt(cov[0, 0])
+    else:  # an error of zero or none: the line stands, its error does not
+        k, se = np.polyfit(x, y, 1)[0], math.nan
+    return float(k), float(se) if se > 0 else math.nan
 
 
 def pooled_spread(spreads: pd.Series) -> float:
@@ -1479,7 +1504,7 @@ def _share_points(runs: pd.DataFrame, keys: list[str], floor: float) -> pd.DataF
     return pd.DataFrame(rows, columns=keys + ["under_share", "under_share_err", "n_seeds", "regime", "repose"])
 
 
-def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10, s_high: float = 0.90) -> pd.DataFrame:
+def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = S_LOW, s_high: float = S_HIGH) -> pd.DataFrame:
     """What each cause does to the flux balance where the map's boundary is not bracketed.
 
     The regime call is a threshold on the under share ``s`` (MU below ``s_low``, MD above
@@ -1534,7 +1559,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = 0.10,
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
 
 
-def froude_effect(baseline: Study, s_low: float = 0.10) -> pd.DataFrame:
+def froude_effect(baseline: Study, s_low: float = S_LOW) -> pd.DataFrame:
     """The Froude number as a cause, read off the campaign's own columns rather than run apart.
 
     Per (pipe, beta) run at two or more speeds: the under share at the slowest and the fastest
@@ -1560,14 +1585,15 @@ def froude_effect(baseline: Study, s_low: float = 0.10) -> pd.DataFrame:
                      "slope": k, "slope_err": se, "s_min": low["under_share"], "s_min_rpm": low["rpm"],
                      "gap_to_mu": low["under_share"] - s_low,
                      "regimes": "/".join(sorted(set(col["regime"]))),
-                     "verdict": ("within the noise" if abs(k) <= SIGMAS * se else
+                     "verdict": ("n/a (no error)" if not np.isfinite(se) else
+                                 "within the noise" if abs(k) <= SIGMAS * se else
                                  "s falls as Fr rises" if k < 0 else "s rises as Fr rises")})
     return pd.DataFrame(rows, columns=["config", "beta", "n_speeds", "fr_min", "fr_max", "s_first", "s_first_err",
                                        "s_last", "s_last_err", "slope", "slope_err", "s_min", "s_min_rpm",
                                        "gap_to_mu", "regimes", "verdict"])
 
 
-def froude_markdown(effect: pd.DataFrame, s_low: float = 0.10) -> list[str]:
+def froude_markdown(effect: pd.DataFrame, s_low: float = S_LOW) -> list[str]:
     """The Froude section of the cause table (lines of Markdown; none without a column)."""
     if effect.empty:
         return []
@@ -1583,7 +1609,7 @@ def froude_markdown(effect: pd.DataFrame, s_low: float = 0.10) -> list[str]:
         out.append(f"| {r.config} | {r.beta:g} | {r.n_speeds} ({r.fr_min:.3f}-{r.fr_max:.3f}) | {r.regimes} | "
                    f"{_pm(r.s_first, r.s_first_err)} → {_pm(r.s_last, r.s_last_err)} | "
                    f"{_pm(r.slope, r.slope_err, 2, signed=True)} | {r.s_min:.3f} ({r.s_min_rpm:g}) | {r.verdict} |")
-    moved = effect[effect["verdict"] != "within the noise"]
+    moved = effect[effect["verdict"].str.startswith("s ")]
     low = effect.loc[effect["s_min"].idxmin()]
     out += ["", f"Over the grid's speeds, s moves with Fr at {len(moved)} of {len(effect)} (pipe, β) columns "
             f"({(moved['slope'] > 0).sum()} rising, {(moved['slope'] < 0).sum()} falling); its lowest value is "
@@ -1613,7 +1639,7 @@ def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
 
 
 def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | None = None,
-                    s_low: float = 0.10, s_high: float = 0.90, froude_fx: pd.DataFrame | None = None) -> str:
+                    s_low: float = S_LOW, s_high: float = S_HIGH, froude_fx: pd.DataFrame | None = None) -> str:
     """The cause table: one row per cause, what it does to the under share at each point run, the
     iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
     lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
@@ -1660,7 +1686,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
             out.append("")
     if not bounds.empty:
         out += ["Boundaries bracketed by the cause runs (beta: the midpoint of the two calls, ± half their step; "
-                "s crossing: where s reaches the call's threshold on a line between them):", "",
+                "s crossing: where s reaches the call's threshold on a line between them, inside the bracket by "
+                "construction and with no error bar of its own):", "",
                 "| cause | config | Fr | boundary | beta | baseline beta | shift | s crossing (baseline → cause) | "
                 "its shift | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
         out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {r.boundary.replace('|', chr(92) + '|')} | "

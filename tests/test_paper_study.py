@@ -177,12 +177,21 @@ def test_extension_rule():
     done = rows + [row(config="C2", rpm=10.0, beta=b) for b in (3.0, 4.0)]
     assert ("C2", 10.0, 3.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
                                      for t in ps.extension(pd.DataFrame(done))[0]}
-    assert any(l.startswith("C2 10 rpm: no MU by beta 2, nor by beta 4 (stage 2 run)")
-               for l in ps.extension(pd.DataFrame(done))[1])
+    assert ("C2 10 rpm: no MU by beta 2; stage 2 run (beta 3 BF, beta 4 BF): the column is Biflow up to the "
+            "fills the grid allows") in ps.extension(pd.DataFrame(done))[1]
     # a certain MU at beta 3 brackets the boundary: beta 4 is not asked for
     tables, lines = ps.extension(pd.DataFrame(rows + [row(config="C3", rpm=10.0, beta=3.0, regime="MU")]))
     assert ("C3", 10.0, 4.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in tables}
     assert "C3 10 rpm: only uncertain MU by beta 2; MU at beta 3 (stage 2): no further extension" in lines
+    # an uncertain stage-2 MU and a BF above it: the calls are listed, not called a Biflow column
+    more = rows + [row(config="C2", rpm=10.0, beta=3.0, regime="MU", uncertain=True), row(config="C2", rpm=10.0, beta=4.0)]
+    line = next(l for l in ps.extension(pd.DataFrame(more))[1] if l.startswith("C2 10 rpm"))
+    assert "beta 3 MU (uncertain), beta 4 BF" in line and "Biflow up to" not in line
+    # a stage-2 point that failed (no call) is planned again
+    failed = rows + [row(config="C2", rpm=10.0, beta=3.0), dict(row(config="C2", rpm=10.0, beta=4.0), status="failed",
+                                                                 regime=None)]
+    assert ("C2", 10.0, 4.0) in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
+                                 for t in ps.extension(pd.DataFrame(failed))[0]}
 
 
 def test_rerun_selection():
@@ -245,6 +254,21 @@ def test_boundary_where_the_share_crosses_its_threshold(tmp_path):
     assert "| BF\\|MU |" in md and "3.80 → 3.60" in md
     # a call the shares do not straddle (made by the second criterion) has no crossing
     assert math.isnan(ps._crossing(np.array([0.0, 1.0]), np.array([0.3, 0.2]), 0.1))
+
+
+def test_share_threshold_either_way_round_and_zero_errors(tmp_path):
+    assert ps.share_threshold("MU|BF") == ps.share_threshold("BF|MU") == ps.S_LOW
+    assert ps.share_threshold("BF|MD") == ps.S_HIGH and math.isnan(ps.share_threshold("MD|MU"))
+    # MU below BF (a column that comes back to Biflow): the crossing is found all the same
+    b = ps.boundaries(ps.points(study_of([row(beta=3.0, regime="MU", under_share=0.08),
+                                          row(beta=4.0, regime="BF", under_share=0.11)], tmp_path)))
+    assert b["kind"].iloc[0] == "MU|BF" and b["beta_iso"].iloc[0] == pytest.approx(3.0 + 2 / 3)
+    # errors of zero give a line but no error, and no verdict
+    k, se = ps.weighted_slope(np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 2.0]), np.zeros(3))
+    assert k == pytest.approx(1.0) and math.isnan(se)
+    fx = ps.froude_effect(study_of([row(rpm=r, beta=1.0, under_share=0.4 + 0.01 * r) for r in (10.0, 20.0)],
+                                   tmp_path, name="z.csv"))
+    assert fx["verdict"].iloc[0] == "n/a (no error)"
 
 
 def test_cause_share_shift_is_the_iso_share_move(tmp_path):
@@ -474,6 +498,23 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     todo = ps.pending_points(pd.read_csv(out / "summary.csv"))
     left = {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in todo}
     assert len(todo) == 109 and ("C2", 40.0, 0.5) not in left and ("C2", 10.0, 0.5) in left
+
+
+def test_collect_keeps_a_called_run_whose_status_is_lost(tmp_path):
+    """A run with a call in the folder's summary enters the record even without its status.json
+    (copied without it, or left 'running' by a hard kill); one without a call and never started does not."""
+    src = ROOT / "docs" / "results" / "C2_rpm20_b0.50"
+    runs = tmp_path / "runs"
+    _fake_run(runs, "C2_fr0.089_b0.50", src, 100.0)
+    (runs / "C2_fr0.089_b0.50" / "status.json").unlink()
+    _fake_run(runs, "C2_fr0.089_b1.00", src, 100.0)
+    (runs / "C2_fr0.089_b1.00" / "status.json").write_text('{"state": "running"}')
+    (runs / "C2_fr0.089_b2.00").mkdir()
+    pd.DataFrame([row(run="C2_fr0.089_b0.50"), row(run="C2_fr0.089_b1.00", beta=1.0),
+                  dict(row(run="C2_fr0.089_b2.00", beta=2.0), status="skipped", regime=None)]).drop(
+        columns=["seed"]).to_csv(runs / "summary.csv", index=False)
+    ps.collect(runs, tmp_path / "out")
+    assert sorted(pd.read_csv(tmp_path / "out" / "summary.csv")["run"]) == ["C2_fr0.089_b0.50", "C2_fr0.089_b1.00"]
 
 
 def test_pending_counts_only_the_campaign_preset_as_done(tmp_path, capsys):
