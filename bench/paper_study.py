@@ -421,12 +421,14 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
     A call without a recorded flag (a summary of an older rule) counts as uncertain. Points whose
     surface would leave the drum (|beta Rp| >= Rd) are left out and said."""
     df = _normalise(summary) if "has_call" not in summary.columns else summary
+    # a call without a recorded flag counts as uncertain; a point without a call as not run
+    df = df[df["has_call"]].assign(certain=lambda d: d["uncertain"].map(lambda v: v is False))
     tables, lines = [], []
     for config in CONFIGS:
         for rpm in RPMS:
-            col = df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & (df["beta"] <= 2 + 1e-9)]
-            called = col[col["has_call"]]
-            certain_mu = called[(called["regime"] == "MU") & called["uncertain"].map(lambda v: v is False)]
+            column = df[(df["config"] == config) & np.isclose(df["rpm"], rpm)]
+            called, ext = column[column["beta"] <= 2 + 1e-9], column[column["beta"] > 2 + 1e-9]
+            certain_mu = called[(called["regime"] == "MU") & called["certain"]]
             have = {round(b, 3) for b in called["beta"]}
             missing = [b for b in BETAS if round(b, 3) not in have]
             label = f"{config} {rpm:g} rpm"
@@ -437,27 +439,25 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                 lines.append(f"{label}: pending ({len(missing)} of {len(BETAS)} betas without a call: "
                              f"{', '.join(_tag(b) for b in missing)})")
                 continue
-            todo = [b for b in EXTENSION_BETAS if fits(config, b)]
-            left = [b for b in EXTENSION_BETAS if not fits(config, b)]
-            # a stage-2 point counts as run once it has a call (a failed one is planned again)
-            done = {round(b, 3) for b in df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & df["has_call"]]["beta"]}
-            todo = [b for b in todo if round(b, 3) not in done]
             why = "no MU by beta 2" if called[called["regime"] == "MU"].empty else "only uncertain MU by beta 2"
-            ext = df[(df["config"] == config) & np.isclose(df["rpm"], rpm) & (df["beta"] > 2 + 1e-9) & df["has_call"]]
-            ext_mu = ext[(ext["regime"] == "MU") & ext["uncertain"].map(lambda v: v is False)]
+            ext_mu = ext[(ext["regime"] == "MU") & ext["certain"]]
             if not ext_mu.empty:
                 lines.append(f"{label}: {why}; MU at beta {min(ext_mu['beta']):g} (stage 2): no further extension")
                 continue
-            tables += [_point_table(config, rpm, b) for b in todo]
+            left = [b for b in EXTENSION_BETAS if not fits(config, b)]
             leaves = f" (beta {', '.join(_tag(b) for b in left)} leaves the drum)" if left else ""
-            if not todo:
-                calls = ", ".join(f"beta {_tag(r.beta)} {r.regime}" + ("" if r.uncertain is False else " (uncertain)")
-                                  for r in ext.sort_values("beta").itertuples())
-                all_bf = (ext["regime"] == "BF").all() and ext["uncertain"].map(lambda v: v is False).all()
-                lines.append(f"{label}: {why}; stage 2 run ({calls})"
-                             + (": the column is Biflow up to the fills the grid allows" if all_bf else "") + leaves)
+            # a stage-2 point counts as run once it has a call (a failed one is planned again)
+            run = {round(b, 3) for b in ext["beta"]}
+            todo = [b for b in EXTENSION_BETAS if fits(config, b) and round(b, 3) not in run]
+            tables += [_point_table(config, rpm, b) for b in todo]
+            if todo:
+                lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo)}{leaves}")
                 continue
-            lines.append(f"{label}: {why}: extend to beta {', '.join(_tag(b) for b in todo)}{leaves}")
+            calls = ", ".join(f"beta {_tag(r.beta)} {r.regime}" + ("" if r.certain else " (uncertain)")
+                              for r in ext.sort_values("beta").itertuples())
+            all_bf = bool((ext["regime"] == "BF").all() and ext["certain"].all())
+            lines.append(f"{label}: {why}; stage 2 run ({calls})"
+                         + (": the column is Biflow up to the fills the grid allows" if all_bf else "") + leaves)
     return tables, lines
 
 
@@ -598,7 +598,7 @@ def boundaries(pts: pd.DataFrame) -> pd.DataFrame:
     for (config, rpm), col in pts[pts["regime"].isin(REGIMES)].groupby(["config", "rpm"], sort=True):
         col = col.sort_values("beta")
         b, reg, uns = col["beta"].to_numpy(float), col["regime"].to_list(), col["uncertain"].to_list()
-        s = (col["under_share"] if "under_share" in col else pd.Series(math.nan, index=col.index)).to_numpy(float)
+        s = col["under_share"].to_numpy(float)
         for i in range(len(b) - 1):
             if reg[i] != reg[i + 1]:
                 kind = f"{reg[i]}|{reg[i + 1]}"
@@ -1487,6 +1487,13 @@ def pooled_spread(spreads: pd.Series) -> float:
     return float(np.sqrt(np.mean(v**2))) if v.size else 0.0
 
 
+def share_floor(*studies: Study) -> float:
+    """The floor of a run's revolution spread in the cause tables: the spread pooled over every
+    called run of ``studies`` (a two-revolution run's own spread is a one-degree-of-freedom
+    estimate and can come out near zero by chance)."""
+    return pooled_spread(pd.concat([_share_column(s.summary)["under_share_rev_std"] for s in studies]))
+
+
 def _share_points(runs: pd.DataFrame, keys: list[str], floor: float) -> pd.DataFrame:
     """One row per point (``keys``): the under share averaged over its seeds, and its error, the
     revolution spreads (each at least ``floor``) and the seed spread in quadrature, as
@@ -1520,9 +1527,7 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = S_LOW
     ``ds`` alone is the measurement.
     """
     cs, bs = _share_column(cause_study.summary), _share_column(baseline.summary)
-    # a two-revolution run's own spread is a one-degree-of-freedom estimate (it can come out
-    # near zero by chance): each is floored at the spread pooled over every run of both studies
-    pooled = pooled_spread(pd.concat([cs["under_share_rev_std"], bs["under_share_rev_std"]]))
+    pooled = share_floor(cause_study, baseline)  # each run's spread is floored at it
     cs = cs.assign(cause=cs["run"].astype(str).str.extract(r"^cause-([a-z0-9]+)_", expand=False))
     cpts = _share_points(cs, ["cause", "config", "rpm", "beta"], pooled)
     bpts = _share_points(bs, ["config", "rpm", "beta"], pooled)
@@ -1559,18 +1564,20 @@ def cause_share_shifts(cause_study: Study, baseline: Study, s_low: float = S_LOW
     return pd.DataFrame(rows, columns=cols).sort_values(["cause", "config", "rpm", "beta"], ignore_index=True)
 
 
-def froude_effect(baseline: Study, s_low: float = S_LOW) -> pd.DataFrame:
+def froude_effect(baseline: Study, s_low: float = S_LOW, floor: float | None = None) -> pd.DataFrame:
     """The Froude number as a cause, read off the campaign's own columns rather than run apart.
 
     Per (pipe, beta) run at two or more speeds: the under share at the slowest and the fastest
-    speed (seeds averaged, errors as in :func:`cause_share_shifts`, floored at the spread
-    pooled over the baseline's runs), the slope ``ds/dFr`` of a line through every speed
+    speed (seeds averaged, errors as in :func:`cause_share_shifts`, each run's spread floored at
+    ``floor``: by default the spread pooled over the baseline's runs; the cause page passes the
+    one :func:`cause_share_shifts` uses, so a point has one error on it), the slope ``ds/dFr`` of a line through every speed
     weighted by those errors (:func:`weighted_slope`), and the lowest ``s`` over the speeds with
     how far it lies above the MU threshold ``s_low``. The grid's Froude numbers (0.0224-0.357)
     bracket the 0.134 and 0.274 that the paper's Figs. 7-9 quote, so this replaces runs there.
     """
     bs = _share_column(baseline.summary)
-    pts = _share_points(bs, ["config", "beta", "rpm"], pooled_spread(bs["under_share_rev_std"]))
+    floor = pooled_spread(bs["under_share_rev_std"]) if floor is None else floor
+    pts = _share_points(bs, ["config", "beta", "rpm"], floor)
     rows = []
     for (config, beta), col in pts.groupby(["config", "beta"], sort=True):
         col = col.dropna(subset=["under_share"]).sort_values("rpm")
@@ -1579,18 +1586,20 @@ def froude_effect(baseline: Study, s_low: float = S_LOW) -> pd.DataFrame:
         fr = np.array([froude(r) for r in col["rpm"]])
         k, se = weighted_slope(fr, col["under_share"].to_numpy(float), col["under_share_err"].to_numpy(float))
         low = col.loc[col["under_share"].idxmin()]
+        moves = bool(np.isfinite(se) and abs(k) > SIGMAS * se)
         rows.append({"config": config, "beta": beta, "n_speeds": len(col), "fr_min": fr[0], "fr_max": fr[-1],
                      "s_first": col["under_share"].iloc[0], "s_first_err": col["under_share_err"].iloc[0],
                      "s_last": col["under_share"].iloc[-1], "s_last_err": col["under_share_err"].iloc[-1],
                      "slope": k, "slope_err": se, "s_min": low["under_share"], "s_min_rpm": low["rpm"],
                      "gap_to_mu": low["under_share"] - s_low,
                      "regimes": "/".join(sorted(set(col["regime"]))),
+                     "moves": moves,
                      "verdict": ("n/a (no error)" if not np.isfinite(se) else
-                                 "within the noise" if abs(k) <= SIGMAS * se else
+                                 "within the noise" if not moves else
                                  "s falls as Fr rises" if k < 0 else "s rises as Fr rises")})
     return pd.DataFrame(rows, columns=["config", "beta", "n_speeds", "fr_min", "fr_max", "s_first", "s_first_err",
                                        "s_last", "s_last_err", "slope", "slope_err", "s_min", "s_min_rpm",
-                                       "gap_to_mu", "regimes", "verdict"])
+                                       "gap_to_mu", "regimes", "moves", "verdict"])
 
 
 def froude_markdown(effect: pd.DataFrame, s_low: float = S_LOW) -> list[str]:
@@ -1609,7 +1618,7 @@ def froude_markdown(effect: pd.DataFrame, s_low: float = S_LOW) -> list[str]:
         out.append(f"| {r.config} | {r.beta:g} | {r.n_speeds} ({r.fr_min:.3f}-{r.fr_max:.3f}) | {r.regimes} | "
                    f"{_pm(r.s_first, r.s_first_err)} → {_pm(r.s_last, r.s_last_err)} | "
                    f"{_pm(r.slope, r.slope_err, 2, signed=True)} | {r.s_min:.3f} ({r.s_min_rpm:g}) | {r.verdict} |")
-    moved = effect[effect["verdict"].str.startswith("s ")]
+    moved = effect[effect["moves"].astype(bool)]
     low = effect.loc[effect["s_min"].idxmin()]
     out += ["", f"Over the grid's speeds, s moves with Fr at {len(moved)} of {len(effect)} (pipe, β) columns "
             f"({(moved['slope'] > 0).sum()} rising, {(moved['slope'] < 0).sum()} falling); its lowest value is "
@@ -1625,6 +1634,11 @@ def _threshold_distance(name: str, d: float, lo: float, hi: float) -> str:
     if lo - 1e-9 <= d <= hi + 1e-9:
         return f"At that slope the {name} threshold lies {d:+.2f} in β from this point."
     return f"The {name} threshold lies beyond the fitted span (a straight line would put it {d:+.1f} away)."
+
+
+def _md_cell(text: str) -> str:
+    """Text for a Markdown table cell: a boundary's 'MD|BF' would otherwise split the cell."""
+    return text.replace("|", r"\|")
 
 
 def _seeds(n: float) -> str:
@@ -1690,7 +1704,7 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
                 "construction and with no error bar of its own):", "",
                 "| cause | config | Fr | boundary | beta | baseline beta | shift | s crossing (baseline → cause) | "
                 "its shift | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
-        out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {r.boundary.replace('|', chr(92) + '|')} | "
+        out += [f"| `{r.cause}` | {r.config} | {r.froude:.3f} | {_md_cell(r.boundary)} | "
                 f"{_pm(r.beta, r.beta_err, 2)} | "
                 f"{_pm(r.baseline_beta, math.nan, 2)} | {_pm(r.shift, r.shift_err, 2, signed=True)} | "
                 f"{_pm(r.baseline_beta_iso, math.nan, 2)} → {_pm(r.beta_iso, math.nan, 2)} | "
@@ -1893,7 +1907,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cause_study, baseline = load_study(a.src, one_fidelity=False), load_study(a.baseline)
         cpu = pd.to_numeric(cause_study.summary.get("cpu_s"), errors="coerce")
         text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
-                               float(np.nansum(cpu)) if cpu is not None else None, froude_fx=froude_effect(baseline))
+                               float(np.nansum(cpu)) if cpu is not None else None,
+                               froude_fx=froude_effect(baseline, floor=share_floor(cause_study, baseline)))
         print(text)
         if a.out:
             write_atomic(Path(a.out), text)

@@ -269,6 +269,11 @@ def test_share_threshold_either_way_round_and_zero_errors(tmp_path):
     fx = ps.froude_effect(study_of([row(rpm=r, beta=1.0, under_share=0.4 + 0.01 * r) for r in (10.0, 20.0)],
                                    tmp_path, name="z.csv"))
     assert fx["verdict"].iloc[0] == "n/a (no error)"
+    # the cause page passes its floor: then the same runs have an error, and a verdict
+    fx = ps.froude_effect(study_of([row(rpm=r, beta=1.0, under_share=0.4 + 0.01 * r) for r in (10.0, 20.0)],
+                                   tmp_path, name="z.csv"), floor=0.01)
+    assert fx["slope_err"].iloc[0] == pytest.approx(math.hypot(0.01, 0.01) / (ps.froude(20.0) - ps.froude(10.0)))
+    assert fx["verdict"].iloc[0] == "s rises as Fr rises"
 
 
 def test_cause_share_shift_is_the_iso_share_move(tmp_path):
@@ -354,6 +359,7 @@ def test_share_slope_takes_one_neighbour_each_side():
     k, _, n, lo, hi = ps.share_slope(col, 1.0)
     assert (n, lo, hi) == (3, 0.5, 1.5) and k == pytest.approx(0.0)
     assert ps.share_slope(col[col["beta"] == 1.0], 1.0)[2] == 1
+    assert math.isnan(ps.share_slope(col[col["beta"] != 1.0], 1.0)[0])  # no point there: no secant passed off as its slope
 
 
 def test_weighted_slope_two_points_and_many():
@@ -362,6 +368,14 @@ def test_weighted_slope_two_points_and_many():
     x = np.linspace(0, 1, 5)
     k, se = ps.weighted_slope(x, 3 * x + 1, np.full(5, 0.1))
     assert k == pytest.approx(3.0) and se == pytest.approx(0.1 / math.sqrt(((x - x.mean()) ** 2).sum()))
+    # unequal errors: the precise points pull the line (the unweighted slope here is 1.9)
+    x, y, sd = np.array([0.0, 1.0, 2.0, 3.0]), np.array([0.0, 1.0, 2.0, 6.0]), np.array([0.01, 0.01, 0.01, 1.0])
+    w = 1 / sd**2
+    xm = (w * x).sum() / w.sum()
+    sxx = (w * (x - xm) ** 2).sum()
+    k, se = ps.weighted_slope(x, y, sd)
+    assert k == pytest.approx((w * (x - xm) * y).sum() / sxx) and se == pytest.approx(1 / math.sqrt(sxx))
+    assert abs(k - 1.0) < 0.01 and abs(np.polyfit(x, y, 1)[0] - 1.9) < 1e-9
 
 
 # ------------------------------------------------------------------------------ figures
