@@ -155,7 +155,7 @@ def _analyse(folder: Path, name: str) -> None:
 
 
 def read_binary_frame(path: Path, columns: list[str]) -> tuple[int, dict[str, np.ndarray]]:
-    """The first frame of a LIGGGHTS binary ``dump custom`` file (layout: LIGGGHTS-NOTES, "Dumps").
+    """The first frame of a LIGGGHTS binary ``dump custom`` file (layout: docs/engine.md, "Dumps").
 
     Returns the timestep and one array per column.
     """

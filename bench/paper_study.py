@@ -15,10 +15,11 @@ Subcommands::
     pending [SRC] [--first N] [--write GRID]
                                           the stage-1 points SRC has no call for, most wanted first
     extend SUMMARY [--write GRID]         stage 2: beta 3, 4 where MU has not appeared by beta 2
+    bracket SUMMARY [--write GRID]        one step outward where a column's end regime is not reached
     rerun-uncertain SUMMARY [--write GRID] [--fidelity NAME]
                                           the points whose regime call is uncertain, at a second seed
     collect RUNS --out DIR                summary.csv + profiles.csv of the finished runs (to commit)
-    progress SRC [--out FILE.md]          what is done and pending (stages 1-3), and the CPU so far
+    progress SRC [--out FILE.md]          what is done and pending (stages 1-3, bracketing), and the CPU so far
     figures SRC --out DIR                 every figure; or one: fig3 fig4 fig5 fig6 fig7 fig8 fig9 fig10
     claims SRC --out docs/paper-comparison.md
     causes plan [--write GRID]            the cause runs (ends, friction rule, wall friction, length, Fr, rolling)
@@ -102,7 +103,7 @@ def _point_table(config: str, rpm: float, beta: float, extra: dict | None = None
 
 
 def fits(config: str, beta: float) -> bool:
-    """The bed surface stays inside the drum: |beta Rp| < Rd (SCIENCE.md)."""
+    """The bed surface stays inside the drum: |beta Rp| < Rd (docs/conventions.md)."""
     return abs(beta) / CONFIGS[config] < 1.0 - 1e-9
 
 
@@ -436,8 +437,10 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                 lines.append(f"{label}: MU at beta {min(certain_mu['beta']):g}: no extension")
                 continue
             if missing:
+                ahead = "".join(f"; beta {_tag(r.beta)} {r.regime}" + ("" if r.certain else " (uncertain)")
+                                + " run ahead" for r in ext.sort_values("beta").itertuples())
                 lines.append(f"{label}: pending ({len(missing)} of {len(BETAS)} betas without a call: "
-                             f"{', '.join(_tag(b) for b in missing)})")
+                             f"{', '.join(_tag(b) for b in missing)}{ahead})")
                 continue
             why = "no MU by beta 2" if called[called["regime"] == "MU"].empty else "only uncertain MU by beta 2"
             ext_mu = ext[(ext["regime"] == "MU") & ext["certain"]]
@@ -457,7 +460,60 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                               for r in ext.sort_values("beta").itertuples())
             all_bf = bool((ext["regime"] == "BF").all() and ext["certain"].all())
             lines.append(f"{label}: {why}; stage 2 run ({calls})"
-                         + (": the column is Biflow up to the fills the grid allows" if all_bf else "") + leaves)
+                         + (": the column is Biflow up to the grid's last fill (bracket steps past it)" if all_bf else "") + leaves)
+    return tables, lines
+
+
+#: The steps of :func:`bracketing` beyond the grid: up in whole units of beta, as stage 2 does;
+#: down in halves, as stage 1 does (the bed is shallow there and a run cheap).
+BRACKET_STEP_UP = 1.0
+BRACKET_STEP_DOWN = 0.5
+
+
+def bracketing(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
+    """One step outward wherever a column's end regime has not been reached: the boundaries the
+    map reports must be bracketed by runs on both sides, and the drum allows |beta| < Rd/Rp.
+
+    Per (pipe, speed) column whose stage 1 is whole: above, once stage 2 has run (or left the
+    drum) without a certain MU, the next beta past the highest call (:data:`BRACKET_STEP_UP`);
+    below, without a certain MD, the next beta past the lowest (:data:`BRACKET_STEP_DOWN`).
+    A column's end call must itself be certain (an uncertain one is for ``rerun-uncertain``).
+    Each step depends on the last call, so this is run again after each, until it plans nothing.
+    """
+    df = _normalise(summary) if "has_call" not in summary.columns else summary
+    df = df[df["has_call"]].assign(certain=lambda d: d["uncertain"].map(lambda v: v is False))
+    tables, lines = [], []
+    for config in CONFIGS:
+        for rpm in RPMS:
+            column = df[(df["config"] == config) & np.isclose(df["rpm"], rpm)].sort_values("beta")
+            label = f"{config} {rpm:g} rpm"
+            have = {round(b, 3) for b in column["beta"]}
+            if any(round(b, 3) not in have for b in BETAS):
+                lines.append(f"{label}: stage 1 pending")
+                continue
+            for side, end_regime, step in (("above", "MU", BRACKET_STEP_UP), ("below", "MD", -BRACKET_STEP_DOWN)):
+                if ((column["regime"] == end_regime) & column["certain"]).any():
+                    continue
+                if step > 0 and any(fits(config, b) and round(b, 3) not in have for b in EXTENSION_BETAS):
+                    lines.append(f"{label} {side}: stage 2 first (extend)")
+                    continue
+                end_beta = float(column["beta"].max() if step > 0 else column["beta"].min())
+                end = column[np.isclose(column["beta"], end_beta)]
+                where = (f"{label} {side}: {end_regime} not reached by beta {_tag(end_beta)} "
+                         f"({'/'.join(end['regime'])}")
+                if not end["certain"].all():
+                    # one uncertain run waits for its second seed; a point still uncertain after
+                    # it is for a higher fidelity, and the step past it brackets the boundary meanwhile
+                    if len(end) < 2:
+                        lines.append(f"{where}, uncertain): rerun-uncertain first")
+                        continue
+                    where += f", uncertain at {int((~end['certain']).sum())} of {len(end)} seeds"
+                nxt = end_beta + step
+                if not fits(config, nxt):
+                    lines.append(f"{where}): beta {_tag(nxt)} leaves the drum: none at any fill it allows")
+                    continue
+                tables.append(_point_table(config, rpm, nxt))
+                lines.append(f"{where}): run beta {_tag(nxt)}")
     return tables, lines
 
 
@@ -1729,6 +1785,8 @@ def progress(study: Study) -> str:
     n_plan = len(plan_points())
     n_done1 = n_plan - len(pending_points(df))
     stage2, lines2 = extension(df)
+    outward, lines_out = bracketing(df)
+    lines_out = [l for l in lines_out if not l.endswith("stage 1 pending")]
     reruns, lines3 = rerun_selection(df)
     other = df[~df["has_call"]]
     cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
@@ -1737,6 +1795,8 @@ def progress(study: Study) -> str:
            f"- Stage 1: {n_done1} of {n_plan} points have a regime call.",
            f"- Stage 2 (beta 3, 4): {len(stage2)} point(s) to render now; "
            f"{sum('pending' in l for l in lines2)} column(s) still pending.",
+           f"- Bracketing (one step outward where a column's end regime is not reached): "
+           f"{len(outward)} point(s) to render now.",
            f"- Uncertain calls: {unsure} of {len(called)}; {len(reruns)} second-seed run(s) to render, "
            f"{sum('higher fidelity' in l for l in lines3)} point(s) for a higher fidelity.",
            f"- Runs without a call: {len(other)}"
@@ -1746,6 +1806,8 @@ def progress(study: Study) -> str:
            f"- Fidelities: {', '.join(sorted(df['fidelity'].astype(str).unique())) or 'none'}."]
     out += [f"- Note: {n}" for n in study.notes]
     out += ["", "## Stage 2", ""] + [f"- {l}" for l in lines2]
+    if lines_out:
+        out += ["", "## Bracketing", ""] + [f"- {l}" for l in lines_out]
     if lines3:
         out += ["", "## Uncertain calls", ""] + [f"- {l}" for l in lines3]
     return "\n".join(out) + "\n"
@@ -1778,6 +1840,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("plan", help="print the stage-1 grid and the commands")
     p.add_argument("--write", nargs="?", const=str(GRID_FILE), help="write the grid file (default bench/paper_study_grid.toml)")
     p = sub.add_parser("extend", help="stage 2: beta 3, 4 where MU has not appeared by beta 2")
+    src_args(p)
+    p.add_argument("--write", help="grid file to write")
+    p = sub.add_parser("bracket", help="one step outward (beta 5, 6, ...; -1.5, -2, ...) where a column's end "
+                                       "regime is not reached; again after each step")
     src_args(p)
     p.add_argument("--write", help="grid file to write")
     p = sub.add_parser("rerun-uncertain", help="the uncertain calls, at a second seed")
@@ -1821,12 +1887,17 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"  drumlig run {RUNS} --jobs 2 --np 1\n  drumlig analyse {RUNS}")
         _write_grid(a.write, tables, _plan_header())
         return 0
-    if a.cmd in ("extend", "rerun-uncertain"):
+    if a.cmd in ("extend", "bracket", "rerun-uncertain"):
         summary = load_study(a.src, regimes=a.regimes, assume_fidelity=a.assume_fidelity, fidelity=a.fidelity).summary
         if a.cmd == "extend":
             tables, lines = extension(summary)
             header = (f"The paper's study, stage 2: beta 3, 4 where MU has not appeared by beta 2 (from {Path(a.src).name}).\n"
                       f"Written by `python bench/paper_study.py extend`.\n  {sweep_command('THIS_FILE')}")
+        elif a.cmd == "bracket":
+            tables, lines = bracketing(summary)
+            header = (f"The paper's study, bracketing: one step outward where a column's end regime is not reached "
+                      f"(from {Path(a.src).name}).\nWritten by `python bench/paper_study.py bracket`; run it again "
+                      f"after these.\n  {sweep_command('THIS_FILE')}")
         else:
             tables, lines = rerun_selection(summary, a.seed)
             header = (f"The uncertain calls of {Path(a.src).name} at seed root {a.seed}.\n"

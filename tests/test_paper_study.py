@@ -178,7 +178,7 @@ def test_extension_rule():
     assert ("C2", 10.0, 3.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
                                      for t in ps.extension(pd.DataFrame(done))[0]}
     assert ("C2 10 rpm: no MU by beta 2; stage 2 run (beta 3 BF, beta 4 BF): the column is Biflow up to the "
-            "fills the grid allows") in ps.extension(pd.DataFrame(done))[1]
+            "grid's last fill (bracket steps past it)") in ps.extension(pd.DataFrame(done))[1]
     # a certain MU at beta 3 brackets the boundary: beta 4 is not asked for
     tables, lines = ps.extension(pd.DataFrame(rows + [row(config="C3", rpm=10.0, beta=3.0, regime="MU")]))
     assert ("C3", 10.0, 4.0) not in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in tables}
@@ -192,6 +192,40 @@ def test_extension_rule():
                                                                  regime=None)]
     assert ("C2", 10.0, 4.0) in {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"])
                                  for t in ps.extension(pd.DataFrame(failed))[0]}
+
+
+def _planned(tables):
+    return sorted((t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in tables)
+
+
+def test_bracketing_steps_outward_until_the_end_regime():
+    stage1 = [row(config="C2", rpm=30.0, beta=b) for b in ps.BETAS]
+    # Biflow through stage 2: one step up (beta 5) and one down (beta -1.5)
+    tables, lines = ps.bracketing(pd.DataFrame(stage1 + [row(config="C2", rpm=30.0, beta=b) for b in (3.0, 4.0)]))
+    assert _planned(tables) == [("C2", 30.0, -1.5), ("C2", 30.0, 5.0)]
+    assert "C2 30 rpm above: MU not reached by beta 4 (BF): run beta 5" in lines
+    # stage 2 not run yet: the upper side waits for it, the lower one does not
+    tables, lines = ps.bracketing(pd.DataFrame(stage1))
+    assert _planned(tables) == [("C2", 30.0, -1.5)] and "C2 30 rpm above: stage 2 first (extend)" in lines
+    # both ends reached (a certain MU at 5, a certain MD at -2): nothing more
+    ends = stage1 + [row(config="C2", rpm=30.0, beta=b) for b in (3.0, 4.0, -1.5)] + [
+        row(config="C2", rpm=30.0, beta=5.0, regime="MU"), row(config="C2", rpm=30.0, beta=-2.0, regime="MD")]
+    assert ps.bracketing(pd.DataFrame(ends))[0] == []
+    # an uncertain end waits for its second seed; uncertain at both, the step goes past it
+    unsure = [dict(r, uncertain=r["beta"] == -1.0) for r in stage1]
+    tables, lines = ps.bracketing(pd.DataFrame(unsure))
+    assert tables == [] and any("rerun-uncertain first" in line for line in lines)
+    both = unsure + [row(config="C2", rpm=30.0, beta=-1.0, uncertain=True, seed=20011)]
+    tables, lines = ps.bracketing(pd.DataFrame(both))
+    assert _planned(tables) == [("C2", 30.0, -1.5)] and any("uncertain at 2 of 2 seeds" in line for line in lines)
+    # the drum's limit: C0 (Rd/Rp 10/3) cannot go past beta 3 or below -3
+    c0 = [row(config="C0", rpm=10.0, beta=b) for b in (-3.0, -2.5, -2.0, -1.5, *ps.BETAS, 3.0)]
+    tables, lines = ps.bracketing(pd.DataFrame(c0))
+    assert tables == []
+    assert any(line.startswith("C0 10 rpm above") and "beta 4 leaves the drum" in line for line in lines)
+    assert any(line.startswith("C0 10 rpm below") and "beta -3.5 leaves the drum" in line for line in lines)
+    # a column whose stage 1 is not whole is not stepped from
+    assert "C2 20 rpm: stage 1 pending" in ps.bracketing(pd.DataFrame([row(beta=b) for b in ps.BETAS[1:]]))[1]
 
 
 def test_rerun_selection():
