@@ -477,8 +477,9 @@ def bracketing(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
     Per (pipe, speed) column whose stage 1 is whole: above, once stage 2 has run (or left the
     drum) without a certain MU, the next beta past the highest call (:data:`BRACKET_STEP_UP`);
     below, without a certain MD, the next beta past the lowest (:data:`BRACKET_STEP_DOWN`).
-    A column's end call must itself be certain (an uncertain one is for ``rerun-uncertain``).
-    Each step depends on the last call, so this is run again after each, until it plans nothing.
+    An uncertain end call waits for its second seed (``rerun-uncertain``); a point uncertain at
+    both is stepped past. Each step depends on the last call, so this is run again after each,
+    until it plans nothing.
     """
     df = _normalise(summary) if "has_call" not in summary.columns else summary
     df = df[df["has_call"]].assign(certain=lambda d: d["uncertain"].map(lambda v: v is False))
