@@ -51,7 +51,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from drumlig.analyse.regime import RegimeOptions
+from drumlig.analyse.regime import RegimeOptions, classify
 from drumlig.files import write_atomic, write_csv_atomic
 
 # ----------------------------------------------------------------------------------- the plan
@@ -1659,6 +1659,57 @@ def froude_effect(baseline: Study, s_low: float = S_LOW, floor: float | None = N
                                        "gap_to_mu", "regimes", "moves", "verdict"])
 
 
+#: The arc of the under-arc check: the bottom half only, so that the clockwise motion on the front
+#: of the top half (where the incoming flow splits) is not counted as flow under the pipe.
+BOTTOM_ARC = (180.0, 360.0)
+
+
+def under_arc_check(study: Study, min_beta: float = 1.5, arc: tuple[float, float] = BOTTOM_ARC) -> pd.DataFrame:
+    """Whether the call rests on the flux it should: per run at ``beta >= min_beta`` (where the
+    paper has Monoflow-up), the under share and call from drumlig's classifier on the run's mean
+    ring profile, with the default ``under_arc`` (the whole ring) and with ``arc``; and where along
+    the ring the clockwise flux lies (the fraction on the top half's front, and on 180-252 deg,
+    the back of the bottom). Seeds are kept apart: this checks the rule, not the point."""
+    if study.profiles is None:
+        return pd.DataFrame()
+    rows = []
+    for r in study.called[study.called["beta"] >= min_beta - 1e-9].sort_values(["config", "rpm", "beta"]).itertuples():
+        prof = study.profiles[study.profiles["run"] == r.run]
+        if prof.empty:
+            continue
+        whole_call, bottom = classify(prof), classify(prof, RegimeOptions(under_arc=arc))
+        whole = whole_call.evidence
+        theta = np.asarray(whole["theta_mid"], float)
+        under = np.asarray(whole["under_flux_per_bin"], float)
+        total = under.sum()
+        rows.append({"config": r.config, "rpm": r.rpm, "beta": r.beta, "run": r.run,
+                     "s": whole["under_share"], "regime": whole_call.regime,
+                     "s_arc": bottom.evidence["under_share"], "regime_arc": bottom.regime,
+                     "front_top": float(under[theta < 180].sum() / total) if total > 0 else math.nan,
+                     "back_bottom": float(under[(theta > 180) & (theta < 252)].sum() / total) if total > 0 else math.nan})
+    return pd.DataFrame(rows)
+
+
+def under_arc_markdown(check: pd.DataFrame, arc: tuple[float, float] = BOTTOM_ARC, s_low: float = S_LOW) -> list[str]:
+    if check.empty:
+        return []
+    out = ["## The rule's under arc", "",
+           "drumlig counts clockwise motion anywhere on the ring as flow under the pipe (the rotating bed",
+           "only moves counter-clockwise). Part of it is on the front of the top half, where the incoming",
+           f"flow splits. Here the same classifier counts only the bottom half ({arc[0]:g}-{arc[1]:g} deg), on each run's",
+           f"mean profile, at the fills where the paper has Monoflow-up. A check of the rule, not a change to it: MU is s < {s_low:g}.", "",
+           "| point | run | s, whole ring → bottom half | call | share of the clockwise flux on the top half's front | "
+           "on the back of the bottom (180-252 deg) |",
+           "|---|---|---|---|---|---|"]
+    out += [f"| {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.run} | {r.s:.3f} → {r.s_arc:.3f} | "
+            f"{r.regime} → {r.regime_arc} | {r.front_top:.2f} | {r.back_bottom:.2f} |" for r in check.itertuples()]
+    moved = check[check["regime"] != check["regime_arc"]]
+    out += ["", f"{len(moved)} of {len(check)} calls change with the bottom half alone"
+            + (": " + ", ".join(f"{r.config} {r.rpm:g} rpm β {r.beta:g}" for r in moved.itertuples()) if len(moved) else "")
+            + f"; s falls by {(check['s'] - check['s_arc']).min():.3f} to {(check['s'] - check['s_arc']).max():.3f}.", ""]
+    return out
+
+
 def froude_markdown(effect: pd.DataFrame, s_low: float = S_LOW) -> list[str]:
     """The Froude section of the cause table (lines of Markdown; none without a column)."""
     if effect.empty:
@@ -1710,7 +1761,8 @@ def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
 
 
 def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | None = None,
-                    s_low: float = S_LOW, s_high: float = S_HIGH, froude_fx: pd.DataFrame | None = None) -> str:
+                    s_low: float = S_LOW, s_high: float = S_HIGH, froude_fx: pd.DataFrame | None = None,
+                    arc_check: pd.DataFrame | None = None) -> str:
     """The cause table: one row per cause, what it does to the under share at each point run, the
     iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
     lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
@@ -1770,6 +1822,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
         out.append("")
     if froude_fx is not None:
         out += froude_markdown(froude_fx, s_low)
+    if arc_check is not None:
+        out += under_arc_markdown(arc_check, s_low=s_low)
     if cpu_s:
         out += [f"Engine CPU of the cause runs: {cpu_s:.0f} core-s ({cpu_s / 3600:.2f} core-h).", ""]
     return "\n".join(out)
@@ -1980,7 +2034,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cpu = pd.to_numeric(cause_study.summary.get("cpu_s"), errors="coerce")
         text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
                                float(np.nansum(cpu)) if cpu is not None else None,
-                               froude_fx=froude_effect(baseline, floor=share_floor(cause_study, baseline)))
+                               froude_fx=froude_effect(baseline, floor=share_floor(cause_study, baseline)),
+                               arc_check=under_arc_check(baseline))
         print(text)
         if a.out:
             write_atomic(Path(a.out), text)

@@ -428,6 +428,24 @@ def synthetic_profiles(runs):
     return pd.concat(out, ignore_index=True)
 
 
+def test_under_arc_check_counts_the_bottom_half_only(tmp_path):
+    """Clockwise motion only on the front of the top half (bins at 9, 27, 45 deg): the whole ring
+    counts it as flow under the pipe, s = 3 x 0.05 / (3 x 0.05 + 7 x 0.1); the bottom half does not."""
+    theta = np.arange(20) * 18.0
+    v = np.where(theta < 54, -0.05, np.where(theta < 180, 0.1, 0.0))
+    prof = pd.DataFrame({"run": "C2_rpm20_b2.00", "bin": range(20), "theta_lo": theta, "theta_hi": theta + 18,
+                         "theta_mid": theta + 9, "speed_scaled": np.abs(v) + 0.01, "speed_scaled_std": 0.01,
+                         "packing": 0.4, "packing_std": 0.01, "v_theta": v, "v_theta_std": 0.01, "count": 10.0})
+    study = study_of([row(beta=2.0), row(beta=1.0)], tmp_path, profiles=prof)
+    check = ps.under_arc_check(study)
+    assert len(check) == 1  # beta 1 is below min_beta, and has no profile besides
+    r = check.iloc[0]
+    assert r["s"] == pytest.approx(0.15 / 0.85) and r["s_arc"] == 0.0
+    assert r["regime_arc"] == "MU" and r["front_top"] == pytest.approx(1.0) and r["back_bottom"] == 0.0
+    text = "\n".join(ps.under_arc_markdown(check))
+    assert "1 of 1 calls change with the bottom half alone: C2 20 rpm β 2" in text
+
+
 def test_fig3_marks_where_the_share_crosses(tmp_path, monkeypatch):
     """The boundary's crossing (s 0.3 at beta 3, 0.05 at 4: 3.8) is drawn as its own marker."""
     monkeypatch.setattr(ps, "DPI", 50)
