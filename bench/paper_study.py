@@ -22,6 +22,8 @@ Subcommands::
     progress SRC [--out FILE.md]          what is done and pending (stages 1-3, bracketing), and the CPU so far
     figures SRC --out DIR                 every figure; or one: fig3 fig4 fig5 fig6 fig7 fig8 fig9 fig10
     claims SRC --out docs/paper-comparison.md
+    layers SUMMARY [--causes SUMMARY] [--out FILE.md]
+                                          the flowing layer's depth against the pipe's bottom, per run
     causes plan [--write GRID]            the cause runs (ends, friction rule, wall friction, length, Fr, rolling)
     causes shift CAUSE_SRC --baseline SRC [--out FILE.md]
                                           boundary shift per cause
@@ -51,6 +53,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
+from drumlig.analyse.layer import OFFSETS as LAYER_OFFSETS, flowing_layer
 from drumlig.analyse.regime import RegimeOptions, classify
 from drumlig.files import write_atomic, write_csv_atomic
 
@@ -164,12 +167,17 @@ class Study:
     profiles: pd.DataFrame | None
     source: str
     notes: list[str] = field(default_factory=list)
+    #: The flowing layer's depth per run (:func:`layer_row`), joined with the run's call; None
+    #: when the source has no such table.
+    layers: pd.DataFrame | None = None
 
     @property
     def called(self) -> pd.DataFrame:
         return self.summary[self.summary["has_call"]]
 
 
+#: The flowing-layer table `collect` writes beside a collected summary.csv (:func:`layer_row`).
+LAYER_FILE = "flowing_layer.csv"
 PROFILE_COLUMNS = ["bin", "theta_lo", "theta_hi", "theta_mid", "speed_scaled", "speed_scaled_std",
                    "packing", "packing_std", "v_theta", "v_theta_std", "count"]
 _FIDELITY_KNOBS = (("geometry", "ends"), ("geometry", "drum_length"), ("numerics", "dt_fraction"),
@@ -255,6 +263,27 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
     return info, profile
 
 
+LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "layer_depth", "layer_depth_min",
+                 "layer_depth_max", "reach"]
+
+
+def layer_row(run_dir: Path) -> dict[str, Any] | None:
+    """The flowing layer of an analysed run folder against its pipe (``drumlig.analyse.layer``),
+    from ``analysis/section.csv`` and the surface fitted in ``analysis/repose.json``; None
+    without them."""
+    section, repose = run_dir / "analysis" / "section.csv", _read_json(run_dir / "analysis" / "repose.json")
+    if not section.is_file() or not repose or repose.get("slope") is None:
+        return None
+    try:
+        geometry = tomllib.loads((run_dir / "scene.toml").read_text())["inputs"]["geometry"]
+        rd = float(geometry["drum_radius"])
+        layer = flowing_layer(pd.read_csv(section), repose["slope"], repose["intercept"], rd,
+                              rd / float(geometry["ratio"]))
+    except (OSError, KeyError, ValueError, tomllib.TOMLDecodeError, pd.errors.ParserError):
+        return None
+    return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict()}
+
+
 def _normalise(summary: pd.DataFrame) -> pd.DataFrame:
     df = summary.copy()
     for col in ("froude", "rpm", "beta", "ratio", "zone1_peak", "zone2_peak", "zone3_extent", "zone1_angle",
@@ -300,6 +329,7 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
     src = Path(src)
     notes: list[str] = []
     profiles: list[pd.DataFrame] = []
+    layer_table: pd.DataFrame | None = None
     if src.is_dir():
         summary_path = src / "summary.csv"
         if not summary_path.is_file():
@@ -316,6 +346,9 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
     else:
         summary = pd.read_csv(src)
         side = src.with_name("profiles.csv")
+        layers = src.with_name(LAYER_FILE)
+        if layers.is_file():
+            layer_table = pd.read_csv(layers)
         if side.is_file():
             profiles.append(pd.read_csv(side))
         else:
@@ -343,7 +376,10 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
     prof = pd.concat(profiles, ignore_index=True) if profiles else None
     if prof is not None:
         prof = prof[prof["run"].isin(df["run"])]
-    return Study(df.reset_index(drop=True), prof, str(src), notes)
+    if layer_table is not None:
+        keys = ["run", "config", "rpm", "froude", "beta", "ratio", "regime", "uncertain", "under_share"]
+        layer_table = layer_table.merge(df.reindex(columns=keys), on="run", how="inner")
+    return Study(df.reset_index(drop=True), prof, str(src), notes, layer_table)
 
 
 def collect(runs: Path, out: Path) -> dict[str, Any]:
@@ -376,11 +412,20 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
             keep = [c for c in PROFILE_COLUMNS if c in p.columns]
             profs.append(p[keep].assign(run=r))
     table = pd.concat(profs, ignore_index=True) if profs else pd.DataFrame(columns=["run"] + PROFILE_COLUMNS)
+    layers = pd.DataFrame([r for r in (layer_row(runs / str(run)) for run in full["run"]) if r],
+                          columns=LAYER_COLUMNS)
+    old_layers = out / LAYER_FILE
+    if old_layers.is_file():  # the record's rows of runs whose folders (or section maps) are gone stay
+        old = pd.read_csv(old_layers)
+        layers = pd.concat([old[~old["run"].isin(layers["run"])], layers], ignore_index=True)
     full, table, carried = _merge_record(full, table, out)
+    layers = layers[layers["run"].isin(full["run"])].sort_values("run", kind="stable")
     out.mkdir(parents=True, exist_ok=True)
+    write_csv_atomic(layers, out / LAYER_FILE)
     write_csv_atomic(full, out / "summary.csv")
     write_csv_atomic(table[["run"] + [c for c in table.columns if c != "run"]], out / "profiles.csv")
     info = {"runs": int(len(full)), "analysed": int(_normalise(full)["has_call"].sum()), "profiles": int(table["run"].nunique()),
+            "layers": int(len(layers)),
             "carried_from_record": carried,
             "cpu_s": float(np.nansum(pd.to_numeric(full["cpu_s"], errors="coerce"))),
             "fidelities": sorted(full["fidelity"].dropna().astype(str).unique().tolist())}
@@ -775,6 +820,85 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
+#: The share of the calls the flowing layer's reach must predict for the paper's reading of the
+#: upper boundary to hold (the others are listed in the row).
+REACH_AGREEMENT = 0.9
+
+
+def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
+    """The two claims the flowing layer's depth tests (:func:`layer_row`): that it deepens
+    with Fr, and the paper's reading of the upper boundary, that flow passes under the pipe (Biflow)
+    only where the layer reaches below the pipe's bottom."""
+    by_point = (layers.groupby(["config", "rpm", "beta"], as_index=False)
+                .agg(froude=("froude", "mean"), layer_depth=("layer_depth", "mean"), n_seeds=("run", "size")))
+    c = _trend_claim("layer_fr", "3.1", "the flowing layers widen with Fr", "flowing-layer.md", by_point, "froude",
+                     "layer_depth", ["config", "beta"], "rises", "Fr", "; the depth where the downhill velocity "
+                     "along the fitted surface changes sign, on four normals to it clear of the pipe "
+                     "(drumlig.analyse.layer), at the runs collected with a section map", unit=" m")
+    sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
+                 & layers["uncertain"].map(lambda v: v is False) & layers["reach"].notna()]
+    # the depth varies along the surface: the reach over the four normals spans pipe/max .. pipe/min
+    lo, hi = sel["pipe_bottom_depth"] / sel["layer_depth_max"], sel["pipe_bottom_depth"] / sel["layer_depth_min"]
+    fits_call = np.where(sel["regime"] == "BF", lo < 1, hi > 1)
+    test = (f"at beta >= 1, a certain BF call has the pipe's bottom above the layer's base (reach "
+            f"= (h + Rp) / layer depth below 1 on at least one normal), a certain MU call below it (above 1); "
+            f"holds when at least {REACH_AGREEMENT:.0%} of the calls do, the others listed")
+    text = ("Biflow needs the flowing layer to reach below the pipe (\"higher depths of the flow have to be "
+            "involved for higher pipe sizes in order to mobilize the lower layer at the bottom of the pipe\")")
+    if sel.empty:
+        reach = Claim("layer_reach", "3.1", text, "flowing-layer.md",
+                      "no certain BF or MU call at beta >= 1 with a section map", _cannot(len(layers)), test)
+    else:
+        bad = sel[~fits_call]
+        ranges = "; ".join(f"reach of {g} {sel.loc[sel['regime'] == g, 'reach'].min():.2f}-"
+                           f"{sel.loc[sel['regime'] == g, 'reach'].max():.2f}"
+                           for g in ("BF", "MU") if (sel["regime"] == g).any())
+        meas = (f"{len(sel) - len(bad)} of {len(sel)} calls as the depths predict ({ranges})"
+                + ("; exceptions: " + ", ".join(f"{r.config} {r.rpm:g} rpm beta {r.beta:g} ({r.regime}, reach "
+                                                f"{r.reach:.2f}, s {r.under_share:.3f})" for r in bad.itertuples())
+                   if len(bad) else ""))
+        ok = (len(sel) - len(bad)) >= REACH_AGREEMENT * len(sel)
+        reach = Claim("layer_reach", "3.1", text, "flowing-layer.md", meas, "holds" if ok else "does not hold", test)
+    return [c, reach]
+
+
+def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
+    """The flowing-layer page: per source (the campaign, the cause runs), one row per run with a
+    section map: its call, the pipe's bottom, the layer's depth over the normals and the reach."""
+    mm = 1000.0
+    out = ["# The flowing layer against the pipe", "",
+           "Written by `python bench/paper_study.py layers` from the records `collect` keeps "
+           f"(`{LAYER_FILE}`). Per run: the flowing layer's depth, where the downhill velocity along the",
+           "fitted free surface changes sign (`drumlig.analyse.layer`), on the normals to the surface at "
+           + ", ".join(f"{o:+g}" for o in LAYER_OFFSETS) + " m along it",
+           "from its point nearest the axis (clear of every pipe); the depth of the pipe's bottom below the surface,",
+           "h + Rp (h: the axis to the fitted surface, positive above); and their ratio, the *reach*: below 1 the layer",
+           "runs deeper than the pipe's bottom, and grains can pass under the pipe. Depths in mm: the mean over the",
+           "normals and their range. The maps average the analysed revolutions of one run (2 at `fast`).", ""]
+    for name, study in sources:
+        df = study.layers
+        if df is None or df.empty:
+            out += [f"## {name}", "", "No section map in this record.", ""]
+            continue
+        df = df.sort_values(["config", "rpm", "beta", "run"])
+        out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | pipe bottom depth | "
+                "layer depth (range) | reach |", "|---|---|---|---|---|---|---|"]
+        for r in df.itertuples():
+            unsure = "" if r.uncertain is False else " (uncertain)"
+            out.append(f"| {r.run} | {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.regime}{unsure} ({r.under_share:.3f}) | "
+                       f"{r.angle:.1f} | {r.pipe_bottom_depth * mm:.0f} | {r.layer_depth * mm:.0f} "
+                       f"({r.layer_depth_min * mm:.0f}-{r.layer_depth_max * mm:.0f}) | {r.reach:.2f} |")
+        n_runs = len(study.called)
+        out += ["", f"{len(df)} of the record's {n_runs} called runs have a section map"
+                + (" (the others were collected before `collect` kept one, from folders since gone)."
+                   if len(df) < n_runs else "."), ""]
+        for c in _layer_claims(df):
+            if not c.verdict.startswith("cannot tell"):
+                out += [f"- **{c.text}**: {c.verdict}. {c.measured}."]
+        out.append("")
+    return "\n".join(out)
+
+
 def _fmt_err(v: float, e: float) -> str:
     return f"{v:.3g} +- {e:.2g}"
 
@@ -889,9 +1013,13 @@ def claims(study: Study) -> list[Claim]:
                       ("layer_fr", "the flowing layers widen with Fr"),
                       ("central_beta", "the central zone shrinks as beta drops while the moving band at the "
                        "drum's edge widens")):
+        if key == "layer_fr" and study.layers is not None and not study.layers.empty:
+            out += _layer_claims(study.layers)
+            continue
         out.append(Claim(key, "3.1", text, "Fig. 2, Appendix A", "not measured: drumlig's ring fields and "
-                         "summary hold no surface shape, active-layer depth or bulk zones (the section maps do, "
-                         "by eye)", _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))
+                         "summary hold no surface shape or bulk zones (the section maps do, by eye)" + (
+                             f"; the flowing layer's depth is `collect`'s {LAYER_FILE}, not beside this summary"
+                             if key == "layer_fr" else ""), _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))
 
     # 3.2 zone claims: on Biflow points (the paper's section 3.2 is the Biflow regime)
     bfp = pts[pts["regime"] == "BF"]
@@ -1921,6 +2049,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         p = sub.add_parser(name, help="every figure" if name == "figures" else f"paper {name}")
         src_args(p, "docs/paper-study")
         p.add_argument("--no-plan", action="store_true", help="fig3: do not show pending planned points")
+    p = sub.add_parser("layers", help="the flowing layer against the pipe, per run (from the collected records)")
+    p.add_argument("src", help="the campaign's collected summary.csv")
+    p.add_argument("--causes", help="the cause runs' collected summary.csv")
+    p.add_argument("--out", help="markdown file to write")
     p = sub.add_parser("claims", help="the paper-comparison table")
     src_args(p, "docs/paper-comparison.md")
     p.add_argument("--label", help="one line naming the data, put at the top of the table")
@@ -1990,6 +2122,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.cmd == "collect":
         info = collect(Path(a.runs), Path(a.out))
         print(json.dumps(info))
+        return 0
+    if a.cmd == "layers":
+        sources = [("The campaign", load_study(a.src))]
+        if a.causes:
+            sources.append(("The cause runs", load_study(a.causes, one_fidelity=False)))
+        text = layers_markdown(sources)
+        print(text, end="")
+        if a.out:
+            write_atomic(Path(a.out), text)
         return 0
     if a.cmd == "claims":
         study = load_study(a.src, a.regimes, a.assume_fidelity, a.fidelity)

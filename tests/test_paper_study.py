@@ -228,6 +228,31 @@ def test_bracketing_steps_outward_until_the_end_regime():
     assert "C2 20 rpm: stage 1 pending" in ps.bracketing(pd.DataFrame([row(beta=b) for b in ps.BETAS[1:]]))[1]
 
 
+def test_flowing_layer_claims_read_the_table_beside_the_summary(tmp_path):
+    rows = [row(config="C2", rpm=r, beta=b, regime="MU" if (b == 3.0 and r == 10.0) else "BF")
+            for r in (10.0, 20.0, 30.0) for b in (3.0, 4.0)]
+    study = study_of(rows, tmp_path)
+    assert verdict(study, "layer_fr").verdict.startswith("cannot tell")
+    assert "layer_reach" not in {c.key for c in ps.claims(study)}
+    # the layer deepens with Fr (30 mm per 0.1 of Fr); the pipe's bottom lies 80 and 100 mm deep
+    layers = [{"run": r["run"], "angle": 45.0, "surface_height": 0.0,
+               "pipe_bottom_depth": 0.08 if r["beta"] == 3.0 else 0.1,
+               "layer_depth": 0.07 + 0.3 * r["froude"], "layer_depth_min": 0.065 + 0.3 * r["froude"],
+               "layer_depth_max": 0.075 + 0.3 * r["froude"]} for r in rows]
+    for d in layers:
+        d["reach"] = d["pipe_bottom_depth"] / d["layer_depth"]
+    pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
+    study = study_of(rows, tmp_path)
+    fr = verdict(study, "layer_fr")
+    assert fr.verdict == "holds" and "slope 0.3 " in fr.measured
+    reach = verdict(study, "layer_reach")
+    # 10 rpm: the layer is 72-82 mm deep. At beta 3 (pipe bottom 80 mm) the MU call fits (reach above
+    # 1 on the shallowest normal); at beta 4 (100 mm, reach 1.22-1.39) the BF call is the one
+    # exception of six: 83 % < 90 %
+    assert reach.verdict == "does not hold" and "5 of 6 calls" in reach.measured
+    assert "C2 10 rpm beta 4 (BF, reach 1.30" in reach.measured
+
+
 def test_rerun_selection():
     rows = [row(beta=0.0, uncertain=True), row(beta=0.5, uncertain=False), row(beta=1.0, uncertain=None),
             row(beta=1.5, uncertain=True), row(beta=1.5, uncertain=False, seed=20011, regime="BF"),
@@ -564,6 +589,43 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     todo = ps.pending_points(pd.read_csv(out / "summary.csv"))
     left = {(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) for t in todo}
     assert len(todo) == 109 and ("C2", 40.0, 0.5) not in left and ("C2", 10.0, 0.5) in left
+
+
+def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008):
+    """A section map whose downhill velocity along the surface y = slope x + intercept falls
+    linearly to zero at ``depth`` below it, and the surface fit."""
+    from drumlig.analyse.layer import surface_frame
+    c = np.arange(-0.2 + cell / 2, 0.2, cell)
+    x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
+    p0, t, n, _ = surface_frame(slope, intercept)
+    z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
+    u = np.where((z >= -cell) & (np.hypot(x, y) < 0.2), 0.5 * (1 - z / depth), np.nan)
+    pd.DataFrame({"x": x, "y": y, "vx": u * t[0], "vy": u * t[1]}).to_csv(run / "analysis" / "section.csv", index=False)
+    (run / "analysis" / "repose.json").write_text(f'{{"angle": 45.0, "slope": {slope}, "intercept": {intercept}}}')
+
+
+def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path):
+    src = ROOT / "docs" / "results" / "C2_rpm20_b0.50"
+    out, first, second = tmp_path / "out", tmp_path / "first", tmp_path / "second"
+    _fake_run(first, "C2_fr0.089_b2.00", src, 100.0)
+    _add_section(first / "C2_fr0.089_b2.00", 0.07)
+    _fake_run(first, "C2_fr0.089_b1.00", src, 100.0)  # no section map: no layer row
+    pd.DataFrame([row(run="C2_fr0.089_b2.00", beta=2.0), row(run="C2_fr0.089_b1.00", beta=1.0)]).drop(
+        columns=["seed"]).to_csv(first / "summary.csv", index=False)
+    assert ps.collect(first, out)["layers"] == 1
+    _fake_run(second, "C2_fr0.089_b3.00", src, 100.0)
+    _add_section(second / "C2_fr0.089_b3.00", 0.03)
+    pd.DataFrame([row(run="C2_fr0.089_b3.00", beta=3.0, regime="MU")]).drop(columns=["seed"]).to_csv(
+        second / "summary.csv", index=False)
+    assert ps.collect(second, out)["layers"] == 2
+    study = ps.load_study(out / "summary.csv")
+    got = study.layers.set_index("run")
+    assert got.loc["C2_fr0.089_b2.00", "layer_depth"] == pytest.approx(0.07, abs=1e-3)
+    # the scene is the reference run's C2 (Rp 0.02 m): the pipe's bottom 0.0412 m below the surface
+    assert got.loc["C2_fr0.089_b3.00", "reach"] == pytest.approx(0.0412 / 0.03, rel=0.03)
+    assert got.loc["C2_fr0.089_b3.00", "regime"] == "MU"  # joined from the summary
+    text = ps.layers_markdown([("The campaign", study)])
+    assert "| C2_fr0.089_b2.00 | C2 20 rpm β 2 | BF" in text and "2 of 2 calls as the depths predict" in text
 
 
 def test_collect_keeps_a_called_run_whose_status_is_lost(tmp_path):
