@@ -53,7 +53,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from drumlig.analyse.layer import OFFSETS as LAYER_OFFSETS, flowing_layer
+from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, flowing_layer
 from drumlig.analyse.regime import RegimeOptions, classify
 from drumlig.files import write_atomic, write_csv_atomic
 
@@ -263,8 +263,9 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
     return info, profile
 
 
-LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "layer_depth", "layer_depth_min",
-                 "layer_depth_max", "reach"]
+LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
+                 "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
+                 "base_fraction"]
 
 
 def layer_row(run_dir: Path) -> dict[str, Any] | None:
@@ -275,10 +276,11 @@ def layer_row(run_dir: Path) -> dict[str, Any] | None:
     if not section.is_file() or not repose or repose.get("slope") is None:
         return None
     try:
-        geometry = tomllib.loads((run_dir / "scene.toml").read_text())["inputs"]["geometry"]
+        scene = tomllib.loads((run_dir / "scene.toml").read_text())
+        geometry = scene["inputs"]["geometry"]
         rd = float(geometry["drum_radius"])
         layer = flowing_layer(pd.read_csv(section), repose["slope"], repose["intercept"], rd,
-                              rd / float(geometry["ratio"]))
+                              rd / float(geometry["ratio"]), float(scene["derived"]["omega"]))
     except (OSError, KeyError, ValueError, tomllib.TOMLDecodeError, pd.errors.ParserError):
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict()}
@@ -414,11 +416,12 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     table = pd.concat(profs, ignore_index=True) if profs else pd.DataFrame(columns=["run"] + PROFILE_COLUMNS)
     layers = pd.DataFrame([r for r in (layer_row(runs / str(run)) for run in full["run"]) if r],
                           columns=LAYER_COLUMNS)
+    full, table, carried, replaced = _merge_record(full, table, out)
     old_layers = out / LAYER_FILE
-    if old_layers.is_file():  # the record's rows of runs whose folders (or section maps) are gone stay
+    if old_layers.is_file():
+        # an old row stays only beside the old call it was measured with (a row the folder did not replace)
         old = pd.read_csv(old_layers)
-        layers = pd.concat([old[~old["run"].isin(layers["run"])], layers], ignore_index=True)
-    full, table, carried = _merge_record(full, table, out)
+        layers = pd.concat([old[~old["run"].astype(str).isin(replaced)], layers], ignore_index=True)
     layers = layers[layers["run"].isin(full["run"])].sort_values("run", kind="stable")
     out.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(layers, out / LAYER_FILE)
@@ -433,12 +436,14 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     return info
 
 
-def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame,
+                  out: Path) -> tuple[pd.DataFrame, pd.DataFrame, int, set[str]]:
     """``new`` (summary rows of a folder of runs) and its ``profiles`` laid over the record
-    already collected in ``out``; returns both merged and how many old rows were carried."""
+    already collected in ``out``; returns both merged, how many old rows were carried, and the
+    runs whose rows come from ``new``."""
     old_path = out / "summary.csv"
     if not old_path.is_file():
-        return new, profiles, 0
+        return new, profiles, 0, set(new["run"].astype(str))
     old = pd.read_csv(old_path)
     old_called = set(old.loc[_normalise(old)["has_call"].to_numpy(), "run"].astype(str))
     new_called = set(new.loc[_normalise(new)["has_call"].to_numpy(), "run"].astype(str))
@@ -452,7 +457,7 @@ def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame, out: Path) -> tuple
         old_prof = pd.read_csv(old_prof_path)
         profiles = pd.concat([old_prof[~old_prof["run"].astype(str).isin(replaced)],
                               profiles[profiles["run"].astype(str).isin(replaced)]], ignore_index=True)
-    return merged.reset_index(drop=True), profiles, int(len(keep_old))
+    return merged.reset_index(drop=True), profiles, int(len(keep_old)), replaced
 
 
 # ----------------------------------------------------------------------------------- stages 2, 3
@@ -832,18 +837,17 @@ def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
     by_point = (layers.groupby(["config", "rpm", "beta"], as_index=False)
                 .agg(froude=("froude", "mean"), layer_depth=("layer_depth", "mean"), n_seeds=("run", "size")))
     c = _trend_claim("layer_fr", "3.1", "the flowing layers widen with Fr", "flowing-layer.md", by_point, "froude",
-                     "layer_depth", ["config", "beta"], "rises", "Fr", "; the depth where the downhill velocity "
-                     "along the fitted surface changes sign, on four normals to it clear of the pipe "
-                     "(drumlig.analyse.layer), at the runs collected with a section map", unit=" m")
+                     "layer_depth", ["config", "beta"], "rises", "Fr", "; the flowing layer's depth, where the velocity "
+                     "relative to the drum's rotation falls to a tenth of its peak, on four normals to the fitted "
+                     "surface clear of the pipe (drumlig.analyse.layer), at the runs collected with a section map",
+                     unit=" m")
     sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
                  & layers["uncertain"].map(lambda v: v is False) & layers["reach"].notna()]
-    # the depth varies along the surface: the reach over the four normals spans pipe/max .. pipe/min
-    lo, hi = sel["pipe_bottom_depth"] / sel["layer_depth_max"], sel["pipe_bottom_depth"] / sel["layer_depth_min"]
-    fits_call = np.where(sel["regime"] == "BF", lo < 1, hi > 1)
-    test = (f"at beta >= 1, a certain BF call has the pipe's bottom above the layer's base (reach "
-            f"= (h + Rp) / layer depth below 1 on at least one normal), a certain MU call below it (above 1); "
-            f"holds when at least {REACH_AGREEMENT:.0%} of the calls do, the others listed")
-    text = ("Biflow needs the flowing layer to reach below the pipe (\"higher depths of the flow have to be "
+    fits_call = np.where(sel["regime"] == "BF", sel["reach"] < 1, sel["reach"] > 1)
+    test = (f"at beta >= 1, a certain BF call has grains still moving downhill (lab frame) below the pipe's "
+            f"bottom (reach = (h + Rp) / zero-velocity depth, mean over the normals, below 1), a certain MU call "
+            f"not (above 1); holds when at least {REACH_AGREEMENT:.0%} of the calls do, the others listed")
+    text = ("Biflow needs the downhill flow to reach below the pipe's bottom (\"higher depths of the flow have to be "
             "involved for higher pipe sizes in order to mobilize the lower layer at the bottom of the pipe\")")
     if sel.empty:
         reach = Claim("layer_reach", "3.1", text, "flowing-layer.md",
@@ -868,26 +872,35 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
     mm = 1000.0
     out = ["# The flowing layer against the pipe", "",
            "Written by `python bench/paper_study.py layers` from the records `collect` keeps "
-           f"(`{LAYER_FILE}`). Per run: the flowing layer's depth, where the downhill velocity along the",
-           "fitted free surface changes sign (`drumlig.analyse.layer`), on the normals to the surface at "
-           + ", ".join(f"{o:+g}" for o in LAYER_OFFSETS) + " m along it",
-           "from its point nearest the axis (clear of every pipe); the depth of the pipe's bottom below the surface,",
-           "h + Rp (h: the axis to the fitted surface, positive above); and their ratio, the *reach*: below 1 the layer",
-           "runs deeper than the pipe's bottom, and grains can pass under the pipe. Depths in mm: the mean over the",
-           "normals and their range. The maps average the analysed revolutions of one run (2 at `fast`).", ""]
+           f"(`{LAYER_FILE}`; `drumlig.analyse.layer`). Depths below the fitted free surface, on its normals at "
+           + ", ".join(f"{o:+g}" for o in LAYER_OFFSETS) + " m along it from its point nearest the axis (clear of",
+           "every pipe; a normal whose foot lies outside the drum is left out), in mm: the mean over the normals and",
+           "their range.",
+           "",
+           "- *pipe bottom*: h + Rp, h the distance from the axis to the surface (positive above).",
+           "- *zero-velocity depth*: where the lab-frame velocity along the surface turns from downhill to uphill.",
+           "  The pipe is fixed in the lab, so grains pass under it only where they still move downhill below its",
+           "  bottom: the *reach*, pipe bottom over zero-velocity depth, is below 1. With the surface above the axis,",
+           "  the bed's own rotation moves downhill above the axis level, so this depth is at least h.",
+           "- *flowing layer*: where the velocity relative to the drum's rigid rotation has fallen to "
+           f"{BASE_FRACTION:g} of its peak.",
+           "",
+           "The maps average the analysed revolutions of one run (2 at `fast`).", ""]
     for name, study in sources:
         df = study.layers
         if df is None or df.empty:
             out += [f"## {name}", "", "No section map in this record.", ""]
             continue
         df = df.sort_values(["config", "rpm", "beta", "run"])
-        out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | pipe bottom depth | "
-                "layer depth (range) | reach |", "|---|---|---|---|---|---|---|"]
+        out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | h | pipe bottom | "
+                "zero-velocity depth (range) | reach | flowing layer (range) |", "|---|---|---|---|---|---|---|---|---|"]
         for r in df.itertuples():
             unsure = "" if r.uncertain is False else " (uncertain)"
             out.append(f"| {r.run} | {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.regime}{unsure} ({r.under_share:.3f}) | "
-                       f"{r.angle:.1f} | {r.pipe_bottom_depth * mm:.0f} | {r.layer_depth * mm:.0f} "
-                       f"({r.layer_depth_min * mm:.0f}-{r.layer_depth_max * mm:.0f}) | {r.reach:.2f} |")
+                       f"{r.angle:.1f} | {r.surface_height * mm:.0f} | {r.pipe_bottom_depth * mm:.0f} | "
+                       f"{r.zero_depth * mm:.0f} ({r.zero_depth_min * mm:.0f}-{r.zero_depth_max * mm:.0f}) | "
+                       f"{r.reach:.2f} | {r.layer_depth * mm:.0f} ({r.layer_depth_min * mm:.0f}-"
+                       f"{r.layer_depth_max * mm:.0f}) |")
         n_runs = len(study.called)
         out += ["", f"{len(df)} of the record's {n_runs} called runs have a section map"
                 + (" (the others were collected before `collect` kept one, from folders since gone)."

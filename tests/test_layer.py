@@ -1,4 +1,4 @@
-"""drumlig.analyse.layer on synthetic section maps whose flowing layer has a known depth."""
+"""drumlig.analyse.layer on synthetic section maps whose layer and bed are known exactly."""
 
 from __future__ import annotations
 
@@ -11,20 +11,22 @@ import pytest
 from drumlig.analyse import layer as fl
 
 RD = 0.2
+OMEGA = 2 * math.pi / 3  # 20 rpm
 
 
-def section_map(slope, intercept, depth, u0=0.5, cell=0.008):
-    """A bed under the line y = slope x + intercept whose downhill velocity falls linearly with
-    the depth z below it, u = u0 (1 - z / depth): downhill above ``depth``, uphill below (the bed
-    turning with the drum); empty above the surface and outside the drum."""
+def section_map(slope, intercept, depth, u0=0.5, omega=OMEGA, cell=0.008):
+    """A drum's cross-section under the surface y = slope x + intercept: the bed turns rigidly with
+    the drum (counter-clockwise, ``omega``), and a flowing layer adds a downhill velocity relative
+    to it that falls linearly from ``u0`` at the surface to zero at ``depth``. Empty above the
+    surface (one cell of margin, so that the surface interpolates) and outside the drum."""
     c = np.arange(-RD + cell / 2, RD, cell)
     x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
     p0, t, n, _ = fl.surface_frame(slope, intercept)
     z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
-    inside = (z >= -cell) & (np.hypot(x, y) < RD)  # one cell of margin so the surface is interpolated
-    u = np.where(inside, u0 * (1 - z / depth), np.nan)
-    return pd.DataFrame({"x": x, "y": y, "vx": u * t[0], "vy": u * t[1], "speed": np.abs(u),
-                         "count": np.where(inside, 5.0, 0.0), "solid_fraction": np.where(inside, 0.6, 0.0)})
+    inside = (z >= -cell) & (np.hypot(x, y) < RD)
+    rel = u0 * np.clip(1 - z / depth, 0, None) if depth else 0 * z
+    vx, vy = -omega * y + rel * t[0], omega * x + rel * t[1]
+    return pd.DataFrame({"x": x, "y": y, "vx": np.where(inside, vx, np.nan), "vy": np.where(inside, vy, np.nan)})
 
 
 def test_surface_frame_is_the_line_and_its_normal():
@@ -36,33 +38,43 @@ def test_surface_frame_is_the_line_and_its_normal():
     assert fl.surface_frame(1.0, -0.03)[3] < 0  # a surface below the axis
 
 
-def test_reversal_depth_interpolates_and_skips_gaps():
+def test_reversal_and_base_interpolate_and_skip_gaps():
     z = np.array([0.0, 0.01, 0.02, 0.03])
     assert fl.reversal_depth(z, np.array([0.3, 0.2, -0.2, -0.4])) == pytest.approx(0.015)
     assert fl.reversal_depth(z, np.array([np.nan, 0.2, 0.1, -0.1])) == pytest.approx(0.025)
     assert math.isnan(fl.reversal_depth(z, np.array([0.3, 0.2, np.nan, np.nan])))  # the wall first
-    assert math.isnan(fl.reversal_depth(z, np.array([-0.1, -0.2, -0.3, -0.4])))  # no layer
+    assert math.isnan(fl.reversal_depth(z, np.array([-0.1, -0.2, -0.3, -0.4])))  # no downhill motion
+    # the base: below the peak (1.0 at 0.01), where it falls to 0.1
+    assert fl.base_depth(z, np.array([0.5, 1.0, 0.3, 0.0]), 0.1) == pytest.approx(0.02 + 0.2 / 0.3 * 0.01)
+    assert math.isnan(fl.base_depth(z, np.zeros(4), 0.1))  # no layer
 
 
 @pytest.mark.parametrize("slope, intercept, depth", [(1.0, 0.03, 0.07), (0.8, -0.01, 0.05), (1.2, 0.06, 0.1)])
-def test_layer_depth_of_a_known_layer(slope, intercept, depth):
-    d = fl.layer_depths(section_map(slope, intercept, depth), slope, intercept, 2 * RD)
-    assert d.shape == (len(fl.OFFSETS),)
-    np.testing.assert_allclose(d, depth, atol=1e-3)
+def test_depths_of_a_known_layer_on_a_turning_bed(slope, intercept, depth):
+    layer = fl.flowing_layer(section_map(slope, intercept, depth), slope, intercept, RD, 0.02, OMEGA)
+    h = intercept / math.hypot(1, slope)
+    # the layer's base, relative to the rotation: u0 (1 - z/depth) falls to a tenth at 0.9 depth
+    np.testing.assert_allclose(layer.layer_depths, 0.9 * depth, atol=1e-3)
+    # the lab frame: omega (h - z) + u0 (1 - z/depth) = 0
+    zero = (OMEGA * h + 0.5) / (OMEGA + 0.5 / depth)
+    np.testing.assert_allclose(layer.zero_depths, zero, atol=1e-3)
+    assert layer.pipe_bottom_depth == pytest.approx(h + 0.02)
+    assert layer.reach == pytest.approx((h + 0.02) / zero, rel=0.01)
 
 
-def test_reach_is_the_pipe_bottom_against_the_layer():
-    deep = fl.flowing_layer(section_map(1.0, 0.03, 0.07), 1.0, 0.03, RD, 0.02)
-    assert deep.pipe_bottom_depth == pytest.approx(0.03 / math.sqrt(2) + 0.02)
-    assert deep.depth == pytest.approx(0.07, abs=1e-3) and deep.reach == pytest.approx(0.0412 / 0.07, rel=0.02)
-    lo, hi = deep.depth_range
-    assert lo <= deep.depth <= hi
-    shallow = fl.flowing_layer(section_map(1.0, 0.03, 0.03), 1.0, 0.03, RD, 0.02)
-    assert shallow.reach > 1 > deep.reach
-    assert set(deep.as_dict()) == {"surface_height", "pipe_bottom_depth", "layer_depth", "layer_depth_min",
-                                   "layer_depth_max", "reach"}
-    # a bed turning with the drum to its surface (uphill motion everywhere) has no layer: NaN, not a depth
-    rigid = section_map(1.0, 0.03, 0.07).assign(vx=lambda d: np.abs(d["vx"]), vy=lambda d: np.abs(d["vy"]))
-    assert math.isnan(fl.flowing_layer(rigid, 1.0, 0.03, RD, 0.02).reach)
+def test_a_rigid_bed_above_the_axis_moves_downhill_but_has_no_layer():
+    """No flow at all, the surface 21 mm above the axis: the lab-frame velocity turns at h (the
+    bed's own rotation), and the flowing layer is absent (NaN), not h."""
+    layer = fl.flowing_layer(section_map(1.0, 0.03, 0.0), 1.0, 0.03, RD, 0.02, OMEGA)
+    np.testing.assert_allclose(layer.zero_depths, 0.03 / math.sqrt(2), atol=1e-3)
+    assert math.isnan(layer.depth) and all(math.isnan(d) for d in layer.layer_depths)
 
 
+def test_normals_off_the_chord_are_left_out():
+    """A surface 0.18 m above the axis: its chord is 0.087 m each side, so the normals at 0.12 m start
+    outside the drum and give no depth, where the ones at 0.08 m still do."""
+    layer = fl.flowing_layer(section_map(0.0, 0.18, 0.01), 0.0, 0.18, RD, 0.02, OMEGA)
+    by_offset = dict(zip(layer.offsets, layer.zero_depths))
+    assert math.isnan(by_offset[0.12]) and math.isnan(by_offset[-0.12])
+    assert np.isfinite(by_offset[0.08]) and np.isfinite(by_offset[-0.08])
+    assert layer.as_dict()["normals"] == 2

@@ -234,23 +234,18 @@ def test_flowing_layer_claims_read_the_table_beside_the_summary(tmp_path):
     study = study_of(rows, tmp_path)
     assert verdict(study, "layer_fr").verdict.startswith("cannot tell")
     assert "layer_reach" not in {c.key for c in ps.claims(study)}
-    # the layer deepens with Fr (30 mm per 0.1 of Fr); the pipe's bottom lies 80 and 100 mm deep
-    layers = [{"run": r["run"], "angle": 45.0, "surface_height": 0.0,
-               "pipe_bottom_depth": 0.08 if r["beta"] == 3.0 else 0.1,
-               "layer_depth": 0.07 + 0.3 * r["froude"], "layer_depth_min": 0.065 + 0.3 * r["froude"],
-               "layer_depth_max": 0.075 + 0.3 * r["froude"]} for r in rows]
-    for d in layers:
-        d["reach"] = d["pipe_bottom_depth"] / d["layer_depth"]
+    # the layer deepens with Fr (30 mm per 0.1 of Fr); the reach of each run is set, one call against it
+    reach = {(10.0, 3.0): 1.2, (10.0, 4.0): 1.3, (20.0, 3.0): 0.8, (20.0, 4.0): 0.95, (30.0, 3.0): 0.6, (30.0, 4.0): 0.8}
+    layers = [{"run": r["run"], "layer_depth": 0.07 + 0.3 * r["froude"], "reach": reach[(r["rpm"], r["beta"])]}
+              for r in rows]
     pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
     study = study_of(rows, tmp_path)
     fr = verdict(study, "layer_fr")
     assert fr.verdict == "holds" and "slope 0.3 " in fr.measured
-    reach = verdict(study, "layer_reach")
-    # 10 rpm: the layer is 72-82 mm deep. At beta 3 (pipe bottom 80 mm) the MU call fits (reach above
-    # 1 on the shallowest normal); at beta 4 (100 mm, reach 1.22-1.39) the BF call is the one
-    # exception of six: 83 % < 90 %
-    assert reach.verdict == "does not hold" and "5 of 6 calls" in reach.measured
-    assert "C2 10 rpm beta 4 (BF, reach 1.30" in reach.measured
+    reach_claim = verdict(study, "layer_reach")
+    # the BF at 10 rpm beta 4 (reach 1.3) is the one exception of six: 83 % < 90 %
+    assert reach_claim.verdict == "does not hold" and "5 of 6 calls" in reach_claim.measured
+    assert "C2 10 rpm beta 4 (BF, reach 1.30" in reach_claim.measured
 
 
 def test_rerun_selection():
@@ -591,16 +586,19 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     assert len(todo) == 109 and ("C2", 40.0, 0.5) not in left and ("C2", 10.0, 0.5) in left
 
 
-def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008):
-    """A section map whose downhill velocity along the surface y = slope x + intercept falls
-    linearly to zero at ``depth`` below it, and the surface fit."""
+def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008, omega=2 * math.pi / 3):
+    """A section map of a bed turning with the drum (20 rpm, as the reference scene) under the
+    surface y = slope x + intercept, with a flowing layer whose downhill velocity relative to the
+    rotation falls linearly from 0.5 m/s to zero at ``depth``; and the surface fit."""
     from drumlig.analyse.layer import surface_frame
     c = np.arange(-0.2 + cell / 2, 0.2, cell)
     x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
     p0, t, n, _ = surface_frame(slope, intercept)
     z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
-    u = np.where((z >= -cell) & (np.hypot(x, y) < 0.2), 0.5 * (1 - z / depth), np.nan)
-    pd.DataFrame({"x": x, "y": y, "vx": u * t[0], "vy": u * t[1]}).to_csv(run / "analysis" / "section.csv", index=False)
+    inside = (z >= -cell) & (np.hypot(x, y) < 0.2)
+    rel = 0.5 * np.clip(1 - z / depth, 0, None)
+    vx, vy = np.where(inside, -omega * y + rel * t[0], np.nan), np.where(inside, omega * x + rel * t[1], np.nan)
+    pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy}).to_csv(run / "analysis" / "section.csv", index=False)
     (run / "analysis" / "repose.json").write_text(f'{{"angle": 45.0, "slope": {slope}, "intercept": {intercept}}}')
 
 
@@ -620,12 +618,25 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert ps.collect(second, out)["layers"] == 2
     study = ps.load_study(out / "summary.csv")
     got = study.layers.set_index("run")
-    assert got.loc["C2_fr0.089_b2.00", "layer_depth"] == pytest.approx(0.07, abs=1e-3)
-    # the scene is the reference run's C2 (Rp 0.02 m): the pipe's bottom 0.0412 m below the surface
-    assert got.loc["C2_fr0.089_b3.00", "reach"] == pytest.approx(0.0412 / 0.03, rel=0.03)
+    assert got.loc["C2_fr0.089_b2.00", "layer_depth"] == pytest.approx(0.9 * 0.07, abs=1e-3)  # a tenth of the peak
+    # the scene is the reference run's C2 (Rp 0.02 m): the pipe's bottom h + Rp = 0.0412 m below the surface,
+    # the lab-frame velocity omega (h - z) + 0.5 (1 - z / 0.03) zero at z = (omega h + 0.5) / (omega + 0.5 / 0.03)
+    # (the crossing lies within one 8 mm cell of the layer's kinked base, so the map's interpolation
+    # blurs it by a few per cent; tests/test_layer.py checks the depths exactly)
+    h, w = 0.03 / math.sqrt(2), 2 * math.pi / 3
+    assert got.loc["C2_fr0.089_b3.00", "reach"] == pytest.approx((h + 0.02) / ((w * h + 0.5) / (w + 0.5 / 0.03)),
+                                                                 rel=0.08)
+    assert got.loc["C2_fr0.089_b3.00", "reach"] > 1 > got.loc["C2_fr0.089_b2.00", "reach"]
     assert got.loc["C2_fr0.089_b3.00", "regime"] == "MU"  # joined from the summary
     text = ps.layers_markdown([("The campaign", study)])
     assert "| C2_fr0.089_b2.00 | C2 20 rpm β 2 | BF" in text and "2 of 2 calls as the depths predict" in text
+    # run again with a new call and no section map: the old depth does not stay beside the new call
+    third = tmp_path / "third"
+    _fake_run(third, "C2_fr0.089_b2.00", src, 100.0)
+    pd.DataFrame([row(run="C2_fr0.089_b2.00", beta=2.0, regime="MU")]).drop(columns=["seed"]).to_csv(
+        third / "summary.csv", index=False)
+    assert ps.collect(third, out)["layers"] == 1
+    assert list(pd.read_csv(out / ps.LAYER_FILE)["run"]) == ["C2_fr0.089_b3.00"]
 
 
 def test_collect_keeps_a_called_run_whose_status_is_lost(tmp_path):

@@ -1,11 +1,18 @@
-"""The flowing layer's depth in a cross-section map, and where the pipe's bottom lies against it.
+"""The flowing layer in a cross-section map, and where the pipe's bottom lies against it.
 
-The grains flowing down the free surface form a layer over a bed that turns with the drum. In the
-lab frame the velocity along the downhill direction of the surface changes sign at the layer's
-base, the usual definition of a rotating drum's flowing layer. The pipe sits on the axis, so its
-bottom lies ``h + Rp`` below the surface, ``h`` being the signed distance from the axis to the
-fitted free surface (positive above the axis). The ratio of the two depths, the *reach*, says
-whether the layer runs deeper than the pipe's bottom (reach below 1: grains can pass under it).
+The grains flowing down the free surface form a layer over a bed that turns with the drum. Two
+depths below the fitted surface are read on lines normal to it:
+
+- the flowing layer's base, where the velocity relative to the drum's rigid rotation has fallen
+  to a small fraction of its peak (the layer's thickness);
+- the lab-frame zero-velocity depth, where the velocity along the surface turns from downhill to
+  uphill. The pipe is fixed in the lab and sits on the axis, its bottom ``h + Rp`` below the
+  surface (``h``: the signed distance from the axis to the surface, positive above), so grains
+  pass under it only if they still move downhill there. Their ratio, the *reach*
+  ``(h + Rp) / zero depth``, is below 1 when they do.
+
+In a drum filled past its axis (``h > 0``) the two differ: the bed's rigid rotation itself moves
+downhill above the axis level, so the zero-velocity depth is at least ``h``.
 
 The map is ``SectionField.to_dataframe()`` (``section.csv``) and the surface is its fitted line
 (``SectionField.angle_of_repose``, ``repose.json``). The depth is read on lines normal to the
@@ -63,9 +70,9 @@ def reversal_depth(depths: np.ndarray, u: np.ndarray) -> float:
     return math.nan
 
 
-def layer_depths(section: pd.DataFrame, slope: float, intercept: float, max_depth: float,
-                 offsets: Sequence[float] = OFFSETS, step: float = STEP) -> np.ndarray:
-    """The flowing layer's depth (m) on the normal at each offset, shape (len(offsets),).
+def normal_profiles(section: pd.DataFrame, slope: float, intercept: float, drum_radius: float,
+                    offsets: Sequence[float] = OFFSETS, step: float = STEP) -> tuple[np.ndarray, np.ndarray]:
+    """The lab-frame downhill velocity on the normal to the surface at each offset.
 
     Parameters
     ----------
@@ -74,8 +81,15 @@ def layer_depths(section: pd.DataFrame, slope: float, intercept: float, max_dept
         NaN in empty cells.
     slope, intercept : float
         The fitted free surface ``y = slope x + intercept`` (intercept in m).
-    max_depth : float
-        How far along each normal to look (m); the drum's diameter reads every normal whole.
+    drum_radius : float
+        m; a normal whose foot lies outside the drum (the chord is shorter than the offset) is NaN.
+
+    Returns
+    -------
+    depths : ndarray, shape (m,)
+        Depth below the surface (m), 0 to the drum's diameter.
+    u : ndarray, shape (len(offsets), m)
+        Velocity along the downhill direction ``t`` (m/s), NaN in empty cells and off the map.
     """
     xs, ys = np.unique(section["x"]), np.unique(section["y"])
 
@@ -85,48 +99,104 @@ def layer_depths(section: pd.DataFrame, slope: float, intercept: float, max_dept
 
     vx, vy = field("vx"), field("vy")
     p0, t, n, _ = surface_frame(slope, intercept)
-    depths = np.arange(0.0, max_depth, step)
-    out = []
-    for off in offsets:
-        pts = (p0 - off * t)[None, :] + depths[:, None] * n[None, :]
-        out.append(reversal_depth(depths, vx(pts) * t[0] + vy(pts) * t[1]))
-    return np.array(out)
+    depths = np.arange(0.0, 2 * drum_radius, step)
+    u = np.full((len(offsets), len(depths)), np.nan)
+    for i, off in enumerate(offsets):
+        foot = p0 - off * t
+        if np.hypot(*foot) >= drum_radius:
+            continue
+        pts = foot[None, :] + depths[:, None] * n[None, :]
+        u[i] = vx(pts) * t[0] + vy(pts) * t[1]
+    return depths, u
+
+
+def base_depth(depths: np.ndarray, u_rel: np.ndarray, fraction: float, min_peak: float = 0.0) -> float:
+    """The flowing layer's base on one normal: below the peak of the velocity relative to the
+    drum's rigid rotation ``u_rel`` (shape (m,), m/s), the first depth where it falls to
+    ``fraction`` of that peak, interpolated linearly; NaN without a peak above ``min_peak``."""
+    if not np.isfinite(u_rel).any() or np.nanmax(u_rel) <= min_peak:
+        return math.nan
+    top = int(np.nanargmax(u_rel))
+    level = fraction * u_rel[top]
+    for i in range(top + 1, len(depths)):
+        a, b = u_rel[i - 1], u_rel[i]
+        if np.isfinite(a) and np.isfinite(b) and a > level >= b:
+            return float(depths[i - 1] + (a - level) / (a - b) * (depths[i] - depths[i - 1]))
+    return math.nan
+
+
+#: The flowing layer's base: where the velocity relative to the drum has fallen to this fraction
+#: of its peak on the normal (the bed below turns with the drum).
+BASE_FRACTION = 0.1
+#: A normal has a flowing layer only if its peak relative velocity exceeds this fraction of the
+#: drum wall's speed omega Rd (below it, the map's noise on a bed that turns with the drum).
+MIN_PEAK_FRACTION = 0.05
+
+
+def _mean(values: Sequence[float]) -> float:
+    v = np.array(values, float)
+    return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
+
+
+def _range(values: Sequence[float]) -> tuple[float, float]:
+    v = np.array(values, float)
+    return (float(np.nanmin(v)), float(np.nanmax(v))) if np.isfinite(v).any() else (math.nan, math.nan)
 
 
 @dataclass(frozen=True)
 class FlowingLayer:
-    """The layer's depth on each normal and the pipe's bottom against it (lengths in m)."""
+    """Two depths below the fitted surface on each normal, and the pipe's bottom (lengths in m).
 
-    depths: tuple[float, ...]
+    ``zero_depths``: where the lab-frame velocity along the surface turns from downhill to
+    uphill. The pipe is fixed in the lab, so grains pass under it only where they still move
+    downhill below its bottom: the *reach* ``pipe_bottom_depth / zero_depth`` below 1. For a
+    surface above the axis (``surface_height > 0``) the bed's own rotation moves downhill above
+    the axis level, so this depth is at least ``surface_height`` and is not the layer's base.
+    ``layer_depths``: the flowing layer's base, where the velocity relative to the drum's rigid
+    rotation has fallen to ``fraction`` of its peak (:func:`base_depth`).
+    """
+
     offsets: tuple[float, ...]
+    zero_depths: tuple[float, ...]
+    layer_depths: tuple[float, ...]
     surface_height: float
     pipe_bottom_depth: float
+    fraction: float
+
+    @property
+    def zero_depth(self) -> float:
+        """Mean over the normals that found it; NaN if none did."""
+        return _mean(self.zero_depths)
 
     @property
     def depth(self) -> float:
-        """Mean over the normals that found the layer's base; NaN if none did."""
-        d = np.array(self.depths)
-        return float(np.nanmean(d)) if np.isfinite(d).any() else math.nan
-
-    @property
-    def depth_range(self) -> tuple[float, float]:
-        d = np.array(self.depths)
-        return (float(np.nanmin(d)), float(np.nanmax(d))) if np.isfinite(d).any() else (math.nan, math.nan)
+        """The flowing layer's depth: mean over the normals that found its base."""
+        return _mean(self.layer_depths)
 
     @property
     def reach(self) -> float:
-        """Pipe bottom depth over the mean layer depth: below 1, the layer runs under the pipe."""
-        return self.pipe_bottom_depth / self.depth if self.depth > 0 else math.nan
+        """Pipe bottom depth over the mean lab-frame zero-velocity depth: below 1, the grains under
+        the pipe's bottom still move downhill."""
+        return self.pipe_bottom_depth / self.zero_depth if self.zero_depth > 0 else math.nan
 
     def as_dict(self) -> dict:
-        lo, hi = self.depth_range
+        z_lo, z_hi = _range(self.zero_depths)
+        d_lo, d_hi = _range(self.layer_depths)
         return {"surface_height": self.surface_height, "pipe_bottom_depth": self.pipe_bottom_depth,
-                "layer_depth": self.depth, "layer_depth_min": lo, "layer_depth_max": hi, "reach": self.reach}
+                "zero_depth": self.zero_depth, "zero_depth_min": z_lo, "zero_depth_max": z_hi,
+                "layer_depth": self.depth, "layer_depth_min": d_lo, "layer_depth_max": d_hi, "reach": self.reach,
+                "normals": int(np.isfinite(np.array(self.zero_depths, float)).sum()), "base_fraction": self.fraction}
 
 
 def flowing_layer(section: pd.DataFrame, slope: float, intercept: float, drum_radius: float, pipe_radius: float,
-                  offsets: Sequence[float] = OFFSETS, step: float = STEP) -> FlowingLayer:
-    """The flowing layer of a section map against a pipe of ``pipe_radius`` on the axis (m)."""
-    d = layer_depths(section, slope, intercept, 2 * drum_radius, offsets, step)
+                  omega: float, offsets: Sequence[float] = OFFSETS, step: float = STEP,
+                  fraction: float = BASE_FRACTION) -> FlowingLayer:
+    """The flowing layer of a section map, against a pipe of ``pipe_radius`` (m) on the axis of a
+    drum of ``drum_radius`` (m) turning at ``omega`` (rad/s, counter-clockwise seen from +z)."""
+    depths, u = normal_profiles(section, slope, intercept, drum_radius, offsets, step)
     h = surface_frame(slope, intercept)[3]
-    return FlowingLayer(tuple(float(v) for v in d), tuple(offsets), h, h + pipe_radius)
+    # the rigid bed's velocity along the downhill direction at depth d below the surface: omega (h - d)
+    u_rel = u - omega * (h - depths)[None, :]
+    zero = tuple(reversal_depth(depths, row) for row in u)
+    base = tuple(base_depth(depths, row, fraction, MIN_PEAK_FRACTION * omega * drum_radius) for row in u_rel)
+    return FlowingLayer(tuple(offsets), zero, base, h, h + pipe_radius, fraction)
