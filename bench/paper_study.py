@@ -885,7 +885,10 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
            "- *flowing layer*: where the velocity relative to the drum's rigid rotation has fallen to "
            f"{BASE_FRACTION:g} of its peak.",
            "",
-           "The maps average the analysed revolutions of one run (2 at `fast`).", ""]
+           "The maps average the analysed revolutions of one run (2 at `fast`). The figure (`flowing_layer.png`,",
+           "`.pdf`, written beside this page) sets the two depths against each other: Monoflow-up below the",
+           "diagonal, Monoflow-down left of the dotted line.", "",
+           "![The pipe's bottom against the depth of the downhill flow](flowing_layer.png)", ""]
     for name, study in sources:
         df = study.layers
         if df is None or df.empty:
@@ -1564,6 +1567,54 @@ FIGURES: dict[str, Callable[..., FigureResult]] = {
 }
 
 
+def fig_layer(sources: Sequence[tuple[str, Study]], out: Path) -> FigureResult:
+    """The pipe's bottom depth against the depth of the downhill flow, per run with a section map:
+    regime as marker (hollow: uncertain), the campaign filled by pipe, the cause runs grey-edged;
+    the line where the two depths meet (reach 1) and the fitted surface (pipe bottom at 0)."""
+    plots = _mpl()
+    from matplotlib.lines import Line2D
+
+    fig, ax = plots.new_figure((4.6, 4.0))
+    mm = 1000.0
+    notes: list[str] = []
+    colours = _cmap(CONFIGS.values(), "plasma")
+    top = 0.0
+    for name, study in sources:
+        df = study.layers
+        if df is None or df.empty:
+            notes.append(f"{name}: no section map")
+            continue
+        cause = name != sources[0][0]
+        for r in df.itertuples():
+            st = plots.REGIME_STYLE.get(r.regime)
+            if st is None or not np.isfinite(r.zero_depth):
+                continue
+            colour = "0.55" if cause else colours[float(r.ratio)]
+            face = "none" if r.uncertain is not False else colour
+            ax.scatter(r.pipe_bottom_depth * mm, r.zero_depth * mm, marker=st["marker"], s=30, facecolors=face,
+                       edgecolors=colour, lw=1.0, zorder=3)
+            top = max(top, r.pipe_bottom_depth * mm, r.zero_depth * mm)
+    top = 10 * math.ceil(top / 10 + 0.5)
+    ax.plot([0, top], [0, top], color="k", lw=0.9, ls="--")
+    ax.axvline(0.0, color="k", lw=0.7, ls=":")
+    ax.set_xlim(min(-20.0, ax.get_xlim()[0]), top)
+    ax.set_ylim(0, top)
+    ax.set_xlabel(r"depth of the pipe's bottom below the fitted surface, $h + R_p$ (mm)")
+    ax.set_ylabel("depth where the flow turns uphill (lab frame, mm)")
+    handles = [Line2D([], [], ls="", marker=st["marker"], color="k", label=st["label"])
+               for st in plots.REGIME_STYLE.values()]
+    campaign = sources[0][1].layers if sources else None
+    handles += [Line2D([], [], ls="", marker="o", color=colours[r], label=rf"campaign, $R_d/R_p$ = {plots.ratio_label(r)}")
+                for r in sorted(colours) if campaign is not None and (campaign["ratio"] == r).any()]
+    if len(sources) > 1:
+        handles.append(Line2D([], [], ls="", marker="o", color="0.55", label="cause runs (C2, 20 rpm)"))
+    handles += [Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="uncertain call (hollow)"),
+                Line2D([], [], color="k", lw=0.9, ls="--", label="the two depths equal (reach 1)"),
+                Line2D([], [], color="k", lw=0.7, ls=":", label="pipe's bottom at the surface")]
+    ax.legend(handles=handles, fontsize=6.5, frameon=False, loc="upper left")
+    return FigureResult("flowing_layer", _save(fig, out, "flowing_layer"), notes, fig)
+
+
 # ----------------------------------------------------------------------------------- causes
 
 #: Why a boundary may sit elsewhere than in the paper: each cause is one change to the campaign's
@@ -2144,6 +2195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(text, end="")
         if a.out:
             write_atomic(Path(a.out), text)
+            for f in fig_layer(sources, Path(a.out).parent).files:
+                print(f"wrote {f}")
         return 0
     if a.cmd == "claims":
         study = load_study(a.src, a.regimes, a.assume_fidelity, a.fidelity)

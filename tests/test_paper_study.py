@@ -630,6 +630,11 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert got.loc["C2_fr0.089_b3.00", "regime"] == "MU"  # joined from the summary
     text = ps.layers_markdown([("The campaign", study)])
     assert "| C2_fr0.089_b2.00 | C2 20 rpm β 2 | BF" in text and "2 of 2 calls as the depths predict" in text
+    fig = ps.fig_layer([("The campaign", study)], tmp_path / "figs")
+    assert [f.suffix for f in fig.files] == [".png", ".pdf"] and all(f.stat().st_size > 0 for f in fig.files)
+    ax = fig.fig.axes[0]
+    assert "pipe's bottom" in ax.get_xlabel() and "uphill" in ax.get_ylabel()
+    assert sum(len(c.get_offsets()) for c in ax.collections) == 2  # one marker per run
     # run again with a new call and no section map: the old depth does not stay beside the new call
     third = tmp_path / "third"
     _fake_run(third, "C2_fr0.089_b2.00", src, 100.0)
