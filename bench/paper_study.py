@@ -831,14 +831,14 @@ REACH_AGREEMENT = 0.9
 
 
 def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
-    """The two claims the flowing layer's depth tests (:func:`layer_row`): that it deepens
-    with Fr, and the paper's reading of the upper boundary, that flow passes under the pipe (Biflow)
-    only where the layer reaches below the pipe's bottom."""
+    """The two claims the flowing layer tests (:func:`layer_row`): that it deepens with Fr, and
+    the paper's reading of the upper boundary, that flow passes under the pipe (Biflow) only where
+    the downhill flow reaches below the pipe's bottom (the reach, from the lab-frame depth)."""
     by_point = (layers.groupby(["config", "rpm", "beta"], as_index=False)
                 .agg(froude=("froude", "mean"), layer_depth=("layer_depth", "mean"), n_seeds=("run", "size")))
     c = _trend_claim("layer_fr", "3.1", "the flowing layers widen with Fr", "flowing-layer.md", by_point, "froude",
                      "layer_depth", ["config", "beta"], "rises", "Fr", "; the flowing layer's depth, where the velocity "
-                     "relative to the drum's rotation falls to a tenth of its peak, on four normals to the fitted "
+                     f"relative to the drum's rotation falls to {BASE_FRACTION:g} of its peak, on four normals to the fitted "
                      "surface clear of the pipe (drumlig.analyse.layer), at the runs collected with a section map",
                      unit=" m")
     sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
