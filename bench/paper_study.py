@@ -240,10 +240,12 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]:
-    """What a run folder's files say beyond the summary: seed, fidelity, CPU, state; its profile."""
+    """What a run folder's files say beyond the summary: seed, fidelity, CPU, state, the parsed
+    ``scene``; its profile."""
     info: dict[str, Any] = {}
     try:
         scene = tomllib.loads((run_dir / "scene.toml").read_text())
+        info["scene"] = scene
         inputs = scene.get("inputs", {})
         info["seed"] = inputs.get("numerics", {}).get("seed")
         info["fidelity"], info["fidelity_knobs"] = fidelity_label(inputs)
@@ -268,20 +270,19 @@ LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_de
                  "base_fraction"]
 
 
-def layer_row(run_dir: Path) -> dict[str, Any] | None:
+def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
     """The flowing layer of an analysed run folder against its pipe (``drumlig.analyse.layer``),
-    from ``analysis/section.csv`` and the surface fitted in ``analysis/repose.json``; None
-    without them."""
+    from ``analysis/section.csv``, the surface fitted in ``analysis/repose.json`` and the run's
+    parsed ``scene.toml`` (:func:`read_run_folder`'s ``scene``); None without them."""
     section, repose = run_dir / "analysis" / "section.csv", _read_json(run_dir / "analysis" / "repose.json")
-    if not section.is_file() or not repose or repose.get("slope") is None:
+    if scene is None or not section.is_file() or not repose or repose.get("slope") is None:
         return None
     try:
-        scene = tomllib.loads((run_dir / "scene.toml").read_text())
         geometry = scene["inputs"]["geometry"]
         rd = float(geometry["drum_radius"])
         layer = flowing_layer(pd.read_csv(section), repose["slope"], repose["intercept"], rd,
                               rd / float(geometry["ratio"]), float(scene["derived"]["omega"]))
-    except (OSError, KeyError, ValueError, tomllib.TOMLDecodeError, pd.errors.ParserError):
+    except (OSError, KeyError, ValueError, pd.errors.ParserError):
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict()}
 
@@ -307,6 +308,19 @@ def _normalise(summary: pd.DataFrame) -> pd.DataFrame:
     ok = df["status"].isin(["analysed", "cached"]) if df["status"].notna().any() else pd.Series(True, index=df.index)
     df["has_call"] = ok & df["regime"].isin(REGIMES)
     return df
+
+
+def certain(uncertain: pd.Series) -> pd.Series:
+    """True where a call's ``uncertain`` flag is recorded False: a flag not recorded (a summary
+    of an older rule) counts as uncertain."""
+    return uncertain.map(lambda v: v is False)
+
+
+def called_runs(summary: pd.DataFrame) -> pd.DataFrame:
+    """The runs of ``summary`` with a regime call, with a ``certain`` column (:func:`certain`)."""
+    df = _normalise(summary) if "has_call" not in summary.columns else summary
+    df = df[df["has_call"]]
+    return df.assign(certain=certain(df["uncertain"]))
 
 
 def _overlay_regimes(df: pd.DataFrame, path: Path, notes: list[str]) -> pd.DataFrame:
@@ -414,15 +428,10 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
             keep = [c for c in PROFILE_COLUMNS if c in p.columns]
             profs.append(p[keep].assign(run=r))
     table = pd.concat(profs, ignore_index=True) if profs else pd.DataFrame(columns=["run"] + PROFILE_COLUMNS)
-    layers = pd.DataFrame([r for r in (layer_row(runs / str(run)) for run in full["run"]) if r],
-                          columns=LAYER_COLUMNS)
-    full, table, carried, replaced = _merge_record(full, table, out)
-    old_layers = out / LAYER_FILE
-    if old_layers.is_file():
-        # an old row stays only beside the old call it was measured with (a row the folder did not replace)
-        old = pd.read_csv(old_layers)
-        layers = pd.concat([old[~old["run"].astype(str).isin(replaced)], layers], ignore_index=True)
-    layers = layers[layers["run"].isin(full["run"])].sort_values("run", kind="stable")
+    layers = pd.DataFrame([r for r in (layer_row(runs / str(run), folders[str(run)][0].get("scene"))
+                                       for run in full["run"]) if r], columns=LAYER_COLUMNS)
+    full, sides, carried = _merge_record(full, {"profiles.csv": table, LAYER_FILE: layers}, out)
+    table, layers = sides["profiles.csv"], sides[LAYER_FILE].sort_values("run", kind="stable")
     out.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(layers, out / LAYER_FILE)
     write_csv_atomic(full, out / "summary.csv")
@@ -436,14 +445,18 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     return info
 
 
-def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame,
-                  out: Path) -> tuple[pd.DataFrame, pd.DataFrame, int, set[str]]:
-    """``new`` (summary rows of a folder of runs) and its ``profiles`` laid over the record
-    already collected in ``out``; returns both merged, how many old rows were carried, and the
-    runs whose rows come from ``new``."""
+def _merge_record(new: pd.DataFrame, sides: dict[str, pd.DataFrame],
+                  out: Path) -> tuple[pd.DataFrame, dict[str, pd.DataFrame], int]:
+    """``new`` (summary rows of a folder of runs) laid over the record already collected in
+    ``out``; returns it merged, its per-run side tables merged, and how many old rows were carried.
+
+    ``sides`` maps a file of the record (``profiles.csv``, :data:`LAYER_FILE`) to the folder's rows
+    for it (a ``run`` column). Each side follows its run's summary row: the record's rows for the
+    runs it keeps, the folder's for the runs the folder replaces, so an old profile or depth never
+    stands beside a new call."""
     old_path = out / "summary.csv"
     if not old_path.is_file():
-        return new, profiles, 0, set(new["run"].astype(str))
+        return new, sides, 0
     old = pd.read_csv(old_path)
     old_called = set(old.loc[_normalise(old)["has_call"].to_numpy(), "run"].astype(str))
     new_called = set(new.loc[_normalise(new)["has_call"].to_numpy(), "run"].astype(str))
@@ -452,12 +465,13 @@ def _merge_record(new: pd.DataFrame, profiles: pd.DataFrame,
     keep_old = old[~old["run"].astype(str).isin(replaced)]
     new = new[new["run"].astype(str).isin(replaced)]
     merged = pd.concat([keep_old, new], ignore_index=True).sort_values("run", kind="stable")
-    old_prof_path = out / "profiles.csv"
-    if old_prof_path.is_file():
-        old_prof = pd.read_csv(old_prof_path)
-        profiles = pd.concat([old_prof[~old_prof["run"].astype(str).isin(replaced)],
-                              profiles[profiles["run"].astype(str).isin(replaced)]], ignore_index=True)
-    return merged.reset_index(drop=True), profiles, int(len(keep_old)), replaced
+    kept_runs = set(keep_old["run"].astype(str))
+    merged_sides = {}
+    for name, table in sides.items():
+        record = pd.read_csv(out / name) if (out / name).is_file() else table.iloc[:0]
+        merged_sides[name] = pd.concat([record[record["run"].astype(str).isin(kept_runs)],
+                                        table[table["run"].astype(str).isin(replaced)]], ignore_index=True)
+    return merged.reset_index(drop=True), merged_sides, int(len(keep_old))
 
 
 # ----------------------------------------------------------------------------------- stages 2, 3
@@ -471,9 +485,7 @@ def extension(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
     call that stands), once every beta of stage 1 has a call; earlier, a column is pending.
     A call without a recorded flag (a summary of an older rule) counts as uncertain. Points whose
     surface would leave the drum (|beta Rp| >= Rd) are left out and said."""
-    df = _normalise(summary) if "has_call" not in summary.columns else summary
-    # a call without a recorded flag counts as uncertain; a point without a call as not run
-    df = df[df["has_call"]].assign(certain=lambda d: d["uncertain"].map(lambda v: v is False))
+    df = called_runs(summary)  # a point without a call counts as not run
     tables, lines = [], []
     for config in CONFIGS:
         for rpm in RPMS:
@@ -524,23 +536,22 @@ def bracketing(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
     """One step outward wherever a column's end regime has not been reached: the boundaries the
     map reports must be bracketed by runs on both sides, and the drum allows |beta| < Rd/Rp.
 
-    Per (pipe, speed) column whose stage 1 is whole: above, once stage 2 has run (or left the
+    Per (pipe, speed) column whose stage 1 is whole (the others are counted in one line): above, once stage 2 has run (or left the
     drum) without a certain MU, the next beta past the highest call (:data:`BRACKET_STEP_UP`);
     below, without a certain MD, the next beta past the lowest (:data:`BRACKET_STEP_DOWN`).
     An uncertain end call waits for its second seed (``rerun-uncertain``); a point uncertain at
     both is stepped past. Each step depends on the last call, so this is run again after each,
     until it plans nothing.
     """
-    df = _normalise(summary) if "has_call" not in summary.columns else summary
-    df = df[df["has_call"]].assign(certain=lambda d: d["uncertain"].map(lambda v: v is False))
-    tables, lines = [], []
+    df = called_runs(summary)
+    tables, lines, waiting = [], [], 0
     for config in CONFIGS:
         for rpm in RPMS:
             column = df[(df["config"] == config) & np.isclose(df["rpm"], rpm)].sort_values("beta")
             label = f"{config} {rpm:g} rpm"
             have = {round(b, 3) for b in column["beta"]}
             if any(round(b, 3) not in have for b in BETAS):
-                lines.append(f"{label}: stage 1 pending")
+                waiting += 1
                 continue
             for side, end_regime, step in (("above", "MU", BRACKET_STEP_UP), ("below", "MD", -BRACKET_STEP_DOWN)):
                 if ((column["regime"] == end_regime) & column["certain"]).any():
@@ -565,6 +576,8 @@ def bracketing(summary: pd.DataFrame) -> tuple[list[dict[str, Any]], list[str]]:
                     continue
                 tables.append(_point_table(config, rpm, nxt))
                 lines.append(f"{where}): run beta {_tag(nxt)}")
+    if waiting:
+        lines.append(f"{waiting} column(s) wait for their stage 1 (pending)")
     return tables, lines
 
 
@@ -588,8 +601,7 @@ def pending_points(summary: pd.DataFrame | None) -> list[dict[str, Any]]:
     gone but its collected summary is committed."""
     have: set[tuple] = set()
     if summary is not None:
-        df = _normalise(summary) if "has_call" not in summary.columns else summary
-        called = df[df["has_call"]]
+        called = called_runs(summary)
         have = {_point_key(c, r, b) for c, r, b in zip(called["config"], called["rpm"], called["beta"])}
     todo = [t for t in plan_points()
             if _point_key(t["geometry"]["config"], t["motion"]["rpm"], t["fill"]["beta"]) not in have]
@@ -604,12 +616,10 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[lis
     """The runs to repeat at a second seed: every call flagged uncertain, unless its point already
     has a run at ``seed``; and points whose seeds disagree or stay uncertain at both, for a higher
     fidelity (listed, not in the grid)."""
-    df = _normalise(summary) if "has_call" not in summary.columns else summary
     tables, lines = [], []
-    called = df[df["has_call"]]
-    for (config, rpm, beta), grp in called.groupby(["config", "rpm", "beta"], sort=True):
+    for (config, rpm, beta), grp in called_runs(summary).groupby(["config", "rpm", "beta"], sort=True):
         seeds = set(pd.to_numeric(grp["seed"], errors="coerce").dropna().astype(int))
-        unsure = grp["uncertain"].map(lambda v: v is not False)  # None (not recorded) counts as uncertain
+        unsure = ~grp["certain"]
         label = f"{config} {rpm:g} rpm beta {beta:g}"
         if len(grp) >= 2:
             if grp["regime"].nunique() > 1 or unsure.all():
@@ -654,7 +664,7 @@ def points(study: Study) -> pd.DataFrame:
         r["under_share"] = float(share.mean()) if share.notna().any() else math.nan
         regimes = set(grp["regime"])
         r["regime"] = regimes.pop() if len(regimes) == 1 else "split"
-        r["uncertain"] = bool(grp["uncertain"].map(lambda v: v is not False).any()) or r["regime"] == "split"
+        r["uncertain"] = bool((~certain(grp["uncertain"])).any()) or r["regime"] == "split"
         r["uncertain_recorded"] = bool(grp["uncertain"].notna().all())
         rows.append(r)
     cols = ["config", "rpm", "beta", "ratio", "froude", "n_seeds", "runs"] + [
@@ -842,7 +852,7 @@ def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
                      "surface clear of the pipe (drumlig.analyse.layer), at the runs collected with a section map",
                      unit=" m")
     sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
-                 & layers["uncertain"].map(lambda v: v is False) & layers["reach"].notna()]
+                 & certain(layers["uncertain"]) & layers["reach"].notna()]
     fits_call = np.where(sel["regime"] == "BF", sel["reach"] < 1, sel["reach"] > 1)
     test = (f"at beta >= 1, a certain BF call has grains still moving downhill (lab frame) below the pipe's "
             f"bottom (reach = (h + Rp) / zero-velocity depth, mean over the normals, below 1), a certain MU call "
@@ -1579,12 +1589,12 @@ def fig_layer(sources: Sequence[tuple[str, Study]], out: Path) -> FigureResult:
     notes: list[str] = []
     colours = _cmap(CONFIGS.values(), "plasma")
     top = 0.0
-    for name, study in sources:
+    for i, (name, study) in enumerate(sources):
         df = study.layers
         if df is None or df.empty:
             notes.append(f"{name}: no section map")
             continue
-        cause = name != sources[0][0]
+        cause = i > 0  # the first source is the campaign, the others cause runs
         for r in df.itertuples():
             st = plots.REGIME_STYLE.get(r.regime)
             if st is None or not np.isfinite(r.zero_depth):
@@ -2033,11 +2043,10 @@ def progress(study: Study) -> str:
     n_done1 = n_plan - len(pending_points(df))
     stage2, lines2 = extension(df)
     outward, lines_out = bracketing(df)
-    lines_out = [l for l in lines_out if not l.endswith("stage 1 pending")]
     reruns, lines3 = rerun_selection(df)
     other = df[~df["has_call"]]
     cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
-    unsure = int(called["uncertain"].map(lambda v: v is not False).sum())
+    unsure = int((~certain(called["uncertain"])).sum())
     out = [f"# Progress of the paper's study ({Path(study.source).name})", "",
            f"- Stage 1: {n_done1} of {n_plan} points have a regime call.",
            f"- Stage 2 (beta 3, 4): {len(stage2)} point(s) to render now; "

@@ -225,7 +225,8 @@ def test_bracketing_steps_outward_until_the_end_regime():
     assert any(line.startswith("C0 10 rpm above") and "beta 4 leaves the drum" in line for line in lines)
     assert any(line.startswith("C0 10 rpm below") and "beta -3.5 leaves the drum" in line for line in lines)
     # a column whose stage 1 is not whole is not stepped from
-    assert "C2 20 rpm: stage 1 pending" in ps.bracketing(pd.DataFrame([row(beta=b) for b in ps.BETAS[1:]]))[1]
+    tables, lines = ps.bracketing(pd.DataFrame([row(beta=b) for b in ps.BETAS[1:]]))
+    assert tables == [] and lines == [f"{len(ps.CONFIGS) * len(ps.RPMS)} column(s) wait for their stage 1 (pending)"]
 
 
 def test_flowing_layer_claims_read_the_table_beside_the_summary(tmp_path):
@@ -642,6 +643,16 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
         third / "summary.csv", index=False)
     assert ps.collect(third, out)["layers"] == 1
     assert list(pd.read_csv(out / ps.LAYER_FILE)["run"]) == ["C2_fr0.089_b3.00"]
+    # a folder that has the run again without a call (its old maps still on disk) keeps the record's
+    # row and depth, once: the depth follows the summary row it was measured with
+    fourth = tmp_path / "fourth"
+    _fake_run(fourth, "C2_fr0.089_b3.00", src, 100.0)
+    _add_section(fourth / "C2_fr0.089_b3.00", 0.07)
+    pd.DataFrame([dict(row(run="C2_fr0.089_b3.00", beta=3.0), status="skipped", regime=None)]).drop(
+        columns=["seed"]).to_csv(fourth / "summary.csv", index=False)
+    ps.collect(fourth, out)
+    kept = pd.read_csv(out / ps.LAYER_FILE).set_index("run")
+    assert list(kept.index) == ["C2_fr0.089_b3.00"] and kept.loc["C2_fr0.089_b3.00", "reach"] > 1  # the 0.03 m layer
 
 
 def test_collect_keeps_a_called_run_whose_status_is_lost(tmp_path):

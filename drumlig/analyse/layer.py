@@ -59,15 +59,22 @@ def surface_frame(slope: float, intercept: float) -> tuple[np.ndarray, np.ndarra
     return p0, t, n, intercept / k
 
 
-def reversal_depth(depths: np.ndarray, u: np.ndarray) -> float:
-    """The first depth where the downhill velocity ``u`` goes from positive to zero or negative,
-    interpolated linearly between samples; NaN without one (no layer, or a gap or the wall
-    reached first). ``depths`` and ``u`` have shape (n,)."""
-    for i in range(1, len(depths)):
+def _first_fall(depths: np.ndarray, u: np.ndarray, level: float, start: int = 0) -> float:
+    """The first depth at or after ``depths[start]`` where ``u`` goes from above ``level`` to
+    ``level`` or below, interpolated linearly between the two samples; NaN without one. Samples
+    with a NaN on either side (an empty cell, the wall) do not count."""
+    for i in range(start + 1, len(depths)):
         a, b = u[i - 1], u[i]
-        if np.isfinite(a) and np.isfinite(b) and a > 0 >= b:
-            return float(depths[i - 1] + a / (a - b) * (depths[i] - depths[i - 1]))
+        if np.isfinite(a) and np.isfinite(b) and a > level >= b:
+            return float(depths[i - 1] + (a - level) / (a - b) * (depths[i] - depths[i - 1]))
     return math.nan
+
+
+def reversal_depth(depths: np.ndarray, u: np.ndarray) -> float:
+    """The first depth where the downhill velocity ``u`` goes from positive to zero or negative;
+    NaN without one (no downhill motion, or a gap or the wall reached first). ``depths`` and
+    ``u`` have shape (n,)."""
+    return _first_fall(depths, u, 0.0)
 
 
 def normal_profiles(section: pd.DataFrame, slope: float, intercept: float, drum_radius: float,
@@ -113,16 +120,11 @@ def normal_profiles(section: pd.DataFrame, slope: float, intercept: float, drum_
 def base_depth(depths: np.ndarray, u_rel: np.ndarray, fraction: float, min_peak: float = 0.0) -> float:
     """The flowing layer's base on one normal: below the peak of the velocity relative to the
     drum's rigid rotation ``u_rel`` (shape (m,), m/s), the first depth where it falls to
-    ``fraction`` of that peak, interpolated linearly; NaN without a peak above ``min_peak``."""
+    ``fraction`` of that peak; NaN without a peak above ``min_peak``."""
     if not np.isfinite(u_rel).any() or np.nanmax(u_rel) <= min_peak:
         return math.nan
     top = int(np.nanargmax(u_rel))
-    level = fraction * u_rel[top]
-    for i in range(top + 1, len(depths)):
-        a, b = u_rel[i - 1], u_rel[i]
-        if np.isfinite(a) and np.isfinite(b) and a > level >= b:
-            return float(depths[i - 1] + (a - level) / (a - b) * (depths[i] - depths[i - 1]))
-    return math.nan
+    return _first_fall(depths, u_rel, fraction * u_rel[top], start=top)
 
 
 #: The flowing layer's base: where the velocity relative to the drum has fallen to this fraction
