@@ -53,9 +53,11 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, flowing_layer
+from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, LayerOptions, layer_of_map
 from drumlig.analyse.regime import RegimeOptions, classify
+from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
+from drumlig.render.fidelity import get_fidelity
 
 # ----------------------------------------------------------------------------------- the plan
 
@@ -267,7 +269,7 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
 
 LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
-                 "base_fraction"]
+                 "base_fraction", "zero_depth_near", "reach_near"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -275,16 +277,34 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
     from ``analysis/section.csv``, the surface fitted in ``analysis/repose.json`` and the run's
     parsed ``scene.toml`` (:func:`read_run_folder`'s ``scene``); None without them."""
     section, repose = run_dir / "analysis" / "section.csv", _read_json(run_dir / "analysis" / "repose.json")
-    if scene is None or not section.is_file() or not repose or repose.get("slope") is None:
+    if scene is None or not section.is_file() or not repose:
         return None
     try:
         geometry = scene["inputs"]["geometry"]
         rd = float(geometry["drum_radius"])
-        layer = flowing_layer(pd.read_csv(section), repose["slope"], repose["intercept"], rd,
-                              rd / float(geometry["ratio"]), float(scene["derived"]["omega"]))
+        layer = layer_of_map(pd.read_csv(section), repose, rd, rd / float(geometry["ratio"]),
+                             float(scene["derived"]["omega"]))
     except (OSError, KeyError, ValueError, pd.errors.ParserError):
         return None
-    return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict()}
+    if layer is None:
+        return None
+    near = layer_of_map(pd.read_csv(section), repose, rd, rd / float(geometry["ratio"]),
+                        float(scene["derived"]["omega"]), LayerOptions(offsets=near_offsets(float(geometry["ratio"]))))
+    return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
+            "zero_depth_near": near.zero_depth, "reach_near": near.reach}
+
+
+#: The second, near-pipe reading of the reach: two normals that pass this far (in drum radii:
+#: 1 cm, 1.25 bead diameters in the paper's drum) from the pipe's wall, one on either side.
+#: Chosen after the far-field reading (:data:`drumlig.analyse.layer.OFFSET_FRACTIONS`) failed at
+#: C1, so it is a sensitivity of the rule to where the depth is read, not the rule's test.
+NEAR_CLEARANCE = 0.05
+
+
+def near_offsets(ratio: float) -> tuple[float, float]:
+    """The near-pipe normals' offsets along the surface, in drum radii, for Rd/Rp = ``ratio``."""
+    x = round(1.0 / ratio + NEAR_CLEARANCE, 12)
+    return (-x, x)
 
 
 def _normalise(summary: pd.DataFrame) -> pd.DataFrame:
@@ -612,10 +632,18 @@ def _point_key(config: str, rpm: float, beta: float) -> tuple[str, float, float]
     return config, round(float(rpm), 3), round(float(beta), 3)
 
 
-def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[list[dict[str, Any]], list[str]]:
-    """The runs to repeat at a second seed: every call flagged uncertain, unless its point already
+def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED,
+                    at_fidelity: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """The runs to repeat: every call flagged uncertain at a second seed, unless its point already
     has a run at ``seed``; and points whose seeds disagree or stay uncertain at both, for a higher
-    fidelity (listed, not in the grid)."""
+    fidelity.
+
+    Returns the grid tables and one line per point. The tables are the second-seed runs, or, with
+    ``at_fidelity`` (a preset name, rendered by ``drumlig sweep --fidelity``), the points for the
+    higher fidelity instead: one grid file never mixes the two, since the preset is the sweep's.
+    """
+    if at_fidelity is not None:
+        get_fidelity(at_fidelity)  # ConfigError naming the presets
     tables, lines = [], []
     for (config, rpm, beta), grp in called_runs(summary).groupby(["config", "rpm", "beta"], sort=True):
         seeds = set(pd.to_numeric(grp["seed"], errors="coerce").dropna().astype(int))
@@ -624,9 +652,12 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED) -> tuple[lis
         if len(grp) >= 2:
             if grp["regime"].nunique() > 1 or unsure.all():
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
-                             f"{' (all uncertain)' if unsure.all() else ''}: rerun at a higher fidelity")
+                             f"{' (all uncertain)' if unsure.all() else ''}: rerun at a higher fidelity"
+                             + (f" -> {at_fidelity}" if at_fidelity else ""))
+                if at_fidelity:
+                    tables.append(_point_table(config, rpm, beta))
             continue
-        if not unsure.any() or seed in seeds:
+        if at_fidelity or not unsure.any() or seed in seeds:
             continue
         row = grp.iloc[0]
         name = f"{row['run']}_seed{seed}"
@@ -851,9 +882,7 @@ def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
                      f"relative to the drum's rotation falls to {BASE_FRACTION:g} of its peak, on four normals to the fitted "
                      "surface clear of the pipe (drumlig.analyse.layer), at the runs collected with a section map",
                      unit=" m")
-    sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
-                 & certain(layers["uncertain"]) & layers["reach"].notna()]
-    fits_call = np.where(sel["regime"] == "BF", sel["reach"] < 1, sel["reach"] > 1)
+    sel, bad, ranges = reach_agreement(layers, "reach")
     test = (f"at beta >= 1, a certain BF call has grains still moving downhill (lab frame) below the pipe's "
             f"bottom (reach = (h + Rp) / zero-velocity depth, mean over the normals, below 1), a certain MU call "
             f"not (above 1); holds when at least {REACH_AGREEMENT:.0%} of the calls do, the others listed")
@@ -863,17 +892,30 @@ def _layer_claims(layers: pd.DataFrame) -> list[Claim]:
         reach = Claim("layer_reach", "3.1", text, "flowing-layer.md",
                       "no certain BF or MU call at beta >= 1 with a section map", _cannot(len(layers)), test)
     else:
-        bad = sel[~fits_call]
-        ranges = "; ".join(f"reach of {g} {sel.loc[sel['regime'] == g, 'reach'].min():.2f}-"
-                           f"{sel.loc[sel['regime'] == g, 'reach'].max():.2f}"
-                           for g in ("BF", "MU") if (sel["regime"] == g).any())
-        meas = (f"{len(sel) - len(bad)} of {len(sel)} calls as the depths predict ({ranges})"
-                + ("; exceptions: " + ", ".join(f"{r.config} {r.rpm:g} rpm beta {r.beta:g} ({r.regime}, reach "
-                                                f"{r.reach:.2f}, s {r.under_share:.3f})" for r in bad.itertuples())
-                   if len(bad) else ""))
+        meas = _reach_text(sel, bad, ranges, "reach")
         ok = (len(sel) - len(bad)) >= REACH_AGREEMENT * len(sel)
         reach = Claim("layer_reach", "3.1", text, "flowing-layer.md", meas, "holds" if ok else "does not hold", test)
     return [c, reach]
+
+
+def reach_agreement(layers: pd.DataFrame, column: str) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    """The reach rule on one reading of the reach (``column`` of the layer table): the certain BF
+    and MU calls at beta >= 1 that have it, those the rule gets wrong (BF with reach >= 1, MU with
+    reach <= 1), and the reach range of each call as text."""
+    sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
+                 & certain(layers["uncertain"]) & layers[column].notna()] if column in layers else layers.iloc[:0]
+    fits_call = np.where(sel["regime"] == "BF", sel[column] < 1, sel[column] > 1)
+    ranges = "; ".join(f"reach of {g} {sel.loc[sel['regime'] == g, column].min():.2f}-"
+                       f"{sel.loc[sel['regime'] == g, column].max():.2f}"
+                       for g in ("BF", "MU") if (sel["regime"] == g).any())
+    return sel, sel[~fits_call], ranges
+
+
+def _reach_text(sel: pd.DataFrame, bad: pd.DataFrame, ranges: str, column: str) -> str:
+    return (f"{len(sel) - len(bad)} of {len(sel)} calls as the depths predict ({ranges})"
+            + ("; exceptions: " + ", ".join(f"{r.config} {r.rpm:g} rpm beta {r.beta:g} ({r.regime}, reach "
+                                            f"{getattr(r, column):.2f}, s {r.under_share:.3f})" for r in bad.itertuples())
+               if len(bad) else ""))
 
 
 def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
@@ -892,6 +934,10 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
            "  The pipe is fixed in the lab, so grains pass under it only where they still move downhill below its",
            "  bottom: the *reach*, pipe bottom over zero-velocity depth, is below 1. With the surface above the axis,",
            "  the bed's own rotation moves downhill above the axis level, so this depth is at least h.",
+           "- *reach at the pipe*: the same ratio, with the zero-velocity depth read on two normals that pass "
+           f"{NEAR_CLEARANCE:g} Rd",
+           "  (1 cm) from the pipe's wall, one on either side (a sensitivity of where the depth is read; blank for",
+           "  rows collected before it was kept).",
            "- *flowing layer*: where the velocity relative to the drum's rigid rotation has fallen to "
            f"{BASE_FRACTION:g} of its peak.",
            "",
@@ -905,14 +951,17 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
             out += [f"## {name}", "", "No section map in this record.", ""]
             continue
         df = df.sort_values(["config", "rpm", "beta", "run"])
+        df = df if "reach_near" in df else df.assign(reach_near=np.nan)
         out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | h | pipe bottom | "
-                "zero-velocity depth (range) | reach | flowing layer (range) |", "|---|---|---|---|---|---|---|---|---|"]
+                "zero-velocity depth (range) | reach | reach at the pipe | flowing layer (range) |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
         for r in df.itertuples():
             unsure = "" if r.uncertain is False else " (uncertain)"
+            near = f"{r.reach_near:.2f}" if pd.notna(r.reach_near) else "-"
             out.append(f"| {r.run} | {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.regime}{unsure} ({r.under_share:.3f}) | "
                        f"{r.angle:.1f} | {r.surface_height * mm:.0f} | {r.pipe_bottom_depth * mm:.0f} | "
                        f"{r.zero_depth * mm:.0f} ({r.zero_depth_min * mm:.0f}-{r.zero_depth_max * mm:.0f}) | "
-                       f"{r.reach:.2f} | {r.layer_depth * mm:.0f} ({r.layer_depth_min * mm:.0f}-"
+                       f"{r.reach:.2f} | {near} | {r.layer_depth * mm:.0f} ({r.layer_depth_min * mm:.0f}-"
                        f"{r.layer_depth_max * mm:.0f}) |")
         n_runs = len(study.called)
         out += ["", f"{len(df)} of the record's {n_runs} called runs have a section map"
@@ -921,6 +970,11 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
         for c in _layer_claims(df):
             if not c.verdict.startswith("cannot tell"):
                 out += [f"- **{c.text}**: {c.verdict}. {c.measured}."]
+        sel, bad, ranges = reach_agreement(df, "reach_near")
+        if len(sel):
+            out += [f"- *Sensitivity, read at the pipe* (chosen after the far-field reading, so not the claim's test): "
+                    f"the zero-velocity depth on two normals passing {NEAR_CLEARANCE:g} Rd from the pipe's wall, one "
+                    f"either side: {_reach_text(sel, bad, ranges, 'reach_near')}."]
         out.append("")
     return "\n".join(out)
 
@@ -2106,7 +2160,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     src_args(p)
     p.add_argument("--write", help="grid file to write")
     p.add_argument("--seed", type=int, default=SECOND_SEED)
-    p.add_argument("--at-fidelity", help="print the command for a higher-fidelity rerun instead (a preset name)")
+    p.add_argument("--at-fidelity", help="write the points that need a higher fidelity instead, with the command "
+                                         "that renders them at this preset into runs-PRESET/")
     p = sub.add_parser("pending", help="the stage-1 points still without a call, most wanted first")
     p.add_argument("src", nargs="?", help="collected summary.csv or folder of runs (none: the whole plan)")
     p.add_argument("--first", type=int, help="only the N most wanted")
@@ -2159,9 +2214,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"(from {Path(a.src).name}).\nWritten by `python bench/paper_study.py bracket`; run it again "
                       f"after these.\n  {sweep_command('THIS_FILE')}")
         else:
-            tables, lines = rerun_selection(summary, a.seed)
+            tables, lines = rerun_selection(summary, a.seed, a.at_fidelity)
             header = (f"The uncertain calls of {Path(a.src).name} at seed root {a.seed}.\n"
                       f"Written by `python bench/paper_study.py rerun-uncertain`.\n  {sweep_command('THIS_FILE')}")
+            if a.at_fidelity:
+                header = (f"The points of {Path(a.src).name} whose seeds disagree or stay uncertain, for preset "
+                          f"{a.at_fidelity}.\nWritten by `python bench/paper_study.py rerun-uncertain --at-fidelity "
+                          f"{a.at_fidelity}`.\n  {sweep_command('THIS_FILE', 'runs-' + a.at_fidelity + '/', a.at_fidelity)}")
         print("\n".join(lines) or "nothing to do")
         print(f"{len(tables)} point(s) to run")
         if tables:
@@ -2260,4 +2319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except DrumligError as err:  # one line, exit 1, as the drumlig CLI
+        sys.exit(f"paper_study.py: {err}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -15,6 +16,8 @@ import pytest
 from drumlig.analyse import per_run as analysis
 from drumlig.files import plain
 from drumlig.layout import ANALYSIS_FILES
+from drumlig.analyse.layer import LayerOptions
+from test_layer import section_map
 from drumlig.analyse.options import AnalysisOptions
 from drumlig.analyse.per_run import analyse_run
 from drumlig.analyse.study import analyse_runs
@@ -215,6 +218,33 @@ def test_cache_force_and_option_change(real, count_compute):
     assert json.loads((real / "analysis" / "options.json").read_text())["resolved"]["packing_method"] == "polar"
     diff = np.abs(square.profile["packing"].to_numpy() - polar.profile["packing"].to_numpy())
     assert 0 < diff.max() < 0.01
+
+
+def test_the_flowing_layer_is_read_off_the_section_map(real, count_compute):
+    base = analyse_run(real)
+    # the small scene's surface is too short to fit (2 columns): the layer columns say so
+    assert json.loads((real / "analysis" / "repose.json").read_text())["angle"] is None
+    assert base.layer is None and all(math.isnan(base.summary()[k]) for k in
+                                      ("layer_depth", "layer_zero_depth", "layer_pipe_bottom_depth", "layer_reach"))
+    # on a map with a known layer (tests/test_layer.py), the row is that layer's, at the run's speed
+    rd, omega = 0.2, base.record["run"]["omega"]
+    known = dataclasses.replace(
+        base, section=section_map(1.0, 0.03, 0.07, omega=omega, rd=rd), repose={"slope": 1.0, "intercept": 0.03},
+        record={**base.record, "run": {**base.record["run"], "drum_radius": rd, "pipe_radius": 0.02}})
+    row = known.summary()
+    assert row["layer_depth"] == pytest.approx(0.9 * 0.07, abs=1e-3)
+    h = 0.03 / math.sqrt(2)
+    assert row["layer_zero_depth"] == pytest.approx((omega * h + 0.5) / (omega + 0.5 / 0.07), abs=1e-3)
+    assert row["layer_pipe_bottom_depth"] == pytest.approx(h + 0.02)
+    assert row["layer_reach"] == pytest.approx(row["layer_pipe_bottom_depth"] / row["layer_zero_depth"])
+    # the defaults are recorded but key no cache (analyses made before the layer stay cached)
+    assert "layer" not in base.record["resolved"]
+    n = len(count_compute)
+    other = analyse_run(real, AnalysisOptions(layer=LayerOptions(base_fraction=0.5)))
+    assert not other.from_cache and len(count_compute) == n + 1
+    stored = json.loads((real / "analysis" / "options.json").read_text())
+    assert stored["resolved"]["layer"]["base_fraction"] == 0.5 and stored["options"]["layer"]["base_fraction"] == 0.5
+    assert dataclasses.replace(known, options=other.options).summary()["layer_depth"] == pytest.approx(0.5 * 0.07, abs=1e-3)
 
 
 def test_a_crash_while_writing_keeps_the_previous_results(real, monkeypatch):

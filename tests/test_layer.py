@@ -9,21 +9,22 @@ import pandas as pd
 import pytest
 
 from drumlig.analyse import layer as fl
+from drumlig.errors import ConfigError
 
 RD = 0.2
 OMEGA = 2 * math.pi / 3  # 20 rpm
 
 
-def section_map(slope, intercept, depth, u0=0.5, omega=OMEGA, cell=0.008):
+def section_map(slope, intercept, depth, u0=0.5, omega=OMEGA, cell=0.008, rd=RD):
     """A drum's cross-section under the surface y = slope x + intercept: the bed turns rigidly with
     the drum (counter-clockwise, ``omega``), and a flowing layer adds a downhill velocity relative
     to it that falls linearly from ``u0`` at the surface to zero at ``depth``. Empty above the
     surface (one cell of margin, so that the surface interpolates) and outside the drum."""
-    c = np.arange(-RD + cell / 2, RD, cell)
+    c = np.arange(-rd + cell / 2, rd, cell)
     x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
     p0, t, n, _ = fl.surface_frame(slope, intercept)
     z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
-    inside = (z >= -cell) & (np.hypot(x, y) < RD)
+    inside = (z >= -cell) & (np.hypot(x, y) < rd)
     rel = u0 * np.clip(1 - z / depth, 0, None) if depth else 0 * z
     vx, vy = -omega * y + rel * t[0], omega * x + rel * t[1]
     return pd.DataFrame({"x": x, "y": y, "vx": np.where(inside, vx, np.nan), "vy": np.where(inside, vy, np.nan)})
@@ -78,3 +79,26 @@ def test_normals_off_the_chord_are_left_out():
     assert math.isnan(by_offset[0.12]) and math.isnan(by_offset[-0.12])
     assert np.isfinite(by_offset[0.08]) and np.isfinite(by_offset[-0.08])
     assert layer.as_dict()["normals"] == 2
+
+
+def test_layer_options_are_checked_and_scale_with_the_drum():
+    assert fl.LayerOptions().offsets == fl.OFFSET_FRACTIONS
+    for bad, match in [({"offsets": ()}, "offsets"), ({"offsets": (0.4, 1.2)}, "offsets"),
+                       ({"offsets": "0.4"}, "offsets"), ({"step": 0}, "step"), ({"base_fraction": 1.0}, "base_fraction"),
+                       ({"min_peak_fraction": -0.1}, "min_peak_fraction"), ({"step": True}, "step")]:
+        with pytest.raises(ConfigError, match=match):
+            fl.LayerOptions(**bad)
+    slope, intercept, depth = 1.0, 0.03, 0.07
+    sec = section_map(slope, intercept, depth)
+    repose = {"slope": slope, "intercept": intercept, "angle": 45.0}
+    # on the paper's drum the defaults are OFFSETS in m, to the bit
+    default = fl.layer_of_map(sec, repose, RD, 0.02, OMEGA)
+    assert default == fl.flowing_layer(sec, slope, intercept, RD, 0.02, OMEGA)
+    assert default.offsets == fl.OFFSETS
+    # a drum of half the size reads at half the offsets: the same known layer, scaled
+    half = section_map(slope, intercept / 2, depth / 2, cell=0.004, rd=RD / 2)
+    small = fl.layer_of_map(half, {"slope": slope, "intercept": intercept / 2}, RD / 2, 0.01, OMEGA,
+                            fl.LayerOptions(offsets=(-0.6, 0.6), base_fraction=0.5))
+    assert small.offsets == (-0.06, 0.06)
+    np.testing.assert_allclose(small.layer_depths, 0.5 * depth / 2, atol=1e-3)  # u0 halves at half the depth
+    assert fl.layer_of_map(sec, {"angle": None, "error": "no surface"}, RD, 0.02, OMEGA) is None

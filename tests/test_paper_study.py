@@ -13,6 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from drumlig.errors import ConfigError
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("paper_study", ROOT / "bench" / "paper_study.py")
 ps = importlib.util.module_from_spec(_spec)
@@ -259,6 +261,24 @@ def test_rerun_selection():
                for t in tables)
     assert any("beta 2" in l and "higher fidelity" in l for l in lines)
     assert not any("beta 1.5" in l for l in lines)  # its second seed stands
+    # for a higher fidelity: only the point whose seeds disagree, without a seed of its own
+    tables, lines = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="standard")
+    assert [t["fill"]["beta"] for t in tables] == [2.0]
+    assert "numerics" not in tables[0] and any(l.endswith("-> standard") for l in lines)
+    with pytest.raises(ConfigError, match="bogus"):
+        ps.rerun_selection(pd.DataFrame(rows), at_fidelity="bogus")
+
+
+def test_rerun_at_fidelity_cli_writes_the_grid_and_refuses_unknown_presets(tmp_path, capsys):
+    rows = [row(beta=2.0, uncertain=True), row(beta=2.0, uncertain=True, seed=20011)]
+    src = tmp_path / "summary.csv"
+    pd.DataFrame(rows).to_csv(src, index=False)
+    grid = tmp_path / "hf.toml"
+    assert ps.main(["rerun-uncertain", str(src), "--at-fidelity", "paper", "--write", str(grid)]) == 0
+    assert "--fidelity paper --out runs-paper/" in capsys.readouterr().out
+    assert "--fidelity paper" in grid.read_text() and grid.read_text().count("[[scene]]") == 1
+    with pytest.raises(ConfigError):
+        ps.main(["rerun-uncertain", str(src), "--at-fidelity", "bogus"])
 
 
 def test_committed_grid_file_is_the_plan_and_parses(tmp_path):
@@ -631,6 +651,11 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert got.loc["C2_fr0.089_b3.00", "regime"] == "MU"  # joined from the summary
     text = ps.layers_markdown([("The campaign", study)])
     assert "| C2_fr0.089_b2.00 | C2 20 rpm β 2 | BF" in text and "2 of 2 calls as the depths predict" in text
+    # the near-pipe reading: normals 0.05 Rd from the wall of the C2 pipe (0.1 Rd), at +-0.15 Rd; the
+    # synthetic layer is the same along the surface, so it reads the same reach
+    assert ps.near_offsets(10.0) == (-0.15, 0.15)
+    assert got.loc["C2_fr0.089_b3.00", "reach_near"] == pytest.approx(got.loc["C2_fr0.089_b3.00", "reach"], rel=0.03)
+    assert "read at the pipe" in text and text.count("2 of 2 calls as the depths predict") == 2
     fig = ps.fig_layer([("The campaign", study)], tmp_path / "figs")
     assert [f.suffix for f in fig.files] == [".png", ".pdf"] and all(f.stat().st_size > 0 for f in fig.files)
     ax = fig.fig.axes[0]

@@ -30,9 +30,12 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import RegularGridInterpolator
 
-#: Where along the surface the depth is read by default (m from the point nearest the axis,
-#: positive uphill, towards +x): 0.4 and 0.6 of the paper's drum radius on either side, clear of
-#: the paper's largest pipe (Rd/Rp = 10/3, Rp = 0.06 m).
+from drumlig.errors import ConfigError
+
+#: Where along the surface the depth is read by default, in drum radii from the point nearest
+#: the axis (positive uphill, towards +x): clear of the paper's largest pipe (Rp = 0.3 Rd).
+OFFSET_FRACTIONS = (-0.6, -0.4, 0.4, 0.6)
+#: The same in m for the paper's drum (Rd = 0.2 m).
 OFFSETS = (-0.12, -0.08, 0.08, 0.12)
 #: Default sampling step along the normal (m): a quarter of the paper's bead diameter.
 STEP = 0.002
@@ -135,6 +138,52 @@ BASE_FRACTION = 0.1
 MIN_PEAK_FRACTION = 0.05
 
 
+@dataclass(frozen=True)
+class LayerOptions:
+    """Where and how the flowing layer is read off a section map (:func:`flowing_layer`).
+
+    Attributes
+    ----------
+    offsets : tuple of float
+        Positions of the normals along the surface, in drum radii from its point nearest the
+        axis (positive uphill), so that one default serves every drum size.
+    step : float
+        Sampling step along each normal, m.
+    base_fraction : float
+        The layer's base: where the velocity relative to the drum falls to this fraction of its
+        peak (0 < fraction < 1).
+    min_peak_fraction : float
+        A normal has a layer only if its peak relative velocity exceeds this fraction of
+        omega Rd (>= 0).
+    """
+
+    offsets: tuple[float, ...] = OFFSET_FRACTIONS
+    step: float = STEP
+    base_fraction: float = BASE_FRACTION
+    min_peak_fraction: float = MIN_PEAK_FRACTION
+
+    def __post_init__(self) -> None:
+        offsets = tuple(self.offsets) if isinstance(self.offsets, (list, tuple)) else ()
+        if not offsets or not all(_is_number(o) and abs(o) < 1 for o in offsets):
+            raise ConfigError(f"layer offsets must be a non-empty list of fractions of the drum radius, "
+                              f"each between -1 and 1, got {self.offsets!r}")
+        object.__setattr__(self, "offsets", tuple(float(o) for o in offsets))
+        if not (_is_number(self.step) and self.step > 0):
+            raise ConfigError(f"layer step must be a positive length in m, got {self.step!r}")
+        if not (_is_number(self.base_fraction) and 0 < self.base_fraction < 1):
+            raise ConfigError(f"layer base_fraction must lie strictly between 0 and 1, got {self.base_fraction!r}")
+        if not (_is_number(self.min_peak_fraction) and self.min_peak_fraction >= 0):
+            raise ConfigError(f"layer min_peak_fraction must be a number >= 0, got {self.min_peak_fraction!r}")
+
+    def as_dict(self) -> dict:
+        return {"offsets": list(self.offsets), "step": self.step, "base_fraction": self.base_fraction,
+                "min_peak_fraction": self.min_peak_fraction}
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _mean(values: Sequence[float]) -> float:
     v = np.array(values, float)
     return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
@@ -192,7 +241,7 @@ class FlowingLayer:
 
 def flowing_layer(section: pd.DataFrame, slope: float, intercept: float, drum_radius: float, pipe_radius: float,
                   omega: float, offsets: Sequence[float] = OFFSETS, step: float = STEP,
-                  fraction: float = BASE_FRACTION) -> FlowingLayer:
+                  fraction: float = BASE_FRACTION, min_peak_fraction: float = MIN_PEAK_FRACTION) -> FlowingLayer:
     """The flowing layer of a section map, against a pipe of ``pipe_radius`` (m) on the axis of a
     drum of ``drum_radius`` (m) turning at ``omega`` (rad/s, counter-clockwise seen from +z)."""
     depths, u = normal_profiles(section, slope, intercept, drum_radius, offsets, step)
@@ -200,5 +249,18 @@ def flowing_layer(section: pd.DataFrame, slope: float, intercept: float, drum_ra
     # the rigid bed's velocity along the downhill direction at depth d below the surface: omega (h - d)
     u_rel = u - omega * (h - depths)[None, :]
     zero = tuple(reversal_depth(depths, row) for row in u)
-    base = tuple(base_depth(depths, row, fraction, MIN_PEAK_FRACTION * omega * drum_radius) for row in u_rel)
+    base = tuple(base_depth(depths, row, fraction, min_peak_fraction * omega * drum_radius) for row in u_rel)
     return FlowingLayer(tuple(offsets), zero, base, h, h + pipe_radius, fraction)
+
+
+def layer_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe_radius: float, omega: float,
+                 options: LayerOptions | None = None) -> FlowingLayer | None:
+    """:func:`flowing_layer` of a section map and its surface fit as ``repose.json`` holds it
+    (``slope``, ``intercept``); None when the surface could not be fitted."""
+    if not repose or repose.get("slope") is None or repose.get("intercept") is None:
+        return None
+    o = options if options is not None else LayerOptions()
+    # rounded to the picometre so that the paper's drum gets OFFSETS exactly (stable records)
+    offsets = tuple(round(f * drum_radius, 12) for f in o.offsets)
+    return flowing_layer(section, float(repose["slope"]), float(repose["intercept"]), drum_radius, pipe_radius,
+                         omega, offsets, o.step, o.base_fraction, o.min_peak_fraction)

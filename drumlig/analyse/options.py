@@ -10,6 +10,7 @@ import numpy as np
 
 from drumlig.analyse.fields.ring import PACKING_METHODS, RING_PACKING_METHOD
 from drumlig.analyse.fields.voxel import DEFAULT_VOXEL_FRACTION
+from drumlig.analyse.layer import LayerOptions
 from drumlig.analyse.regime import RegimeOptions, ZoneOptions
 from drumlig.analyse.renewal import RenewalOptions
 from drumlig.errors import ConfigError
@@ -74,6 +75,9 @@ class AnalysisOptions:
     renewal : RenewalOptions
         Material values of the contact-renewal heat transfer estimate
         (:mod:`drumlig.analyse.renewal`; bead density: the scene's unless set).
+    layer : LayerOptions
+        Where and how the flowing layer is read off the section map
+        (:mod:`drumlig.analyse.layer`; the ``layer_*`` summary columns).
     """
 
     voxel_size: float | None = None
@@ -90,6 +94,7 @@ class AnalysisOptions:
     allow_gaps: bool = False
     skip_bad_frames: bool = False
     renewal: RenewalOptions = field(default_factory=RenewalOptions)
+    layer: LayerOptions = field(default_factory=LayerOptions)
 
     def __post_init__(self) -> None:
         _opt_positive(self.voxel_size, "voxel_size")
@@ -121,6 +126,8 @@ class AnalysisOptions:
             raise ConfigError(f"regime must be a RegimeOptions, got {type(self.regime).__name__}")
         if not isinstance(self.renewal, RenewalOptions):
             raise ConfigError(f"renewal must be a RenewalOptions, got {type(self.renewal).__name__}")
+        if not isinstance(self.layer, LayerOptions):
+            raise ConfigError(f"layer must be a LayerOptions, got {type(self.layer).__name__}")
 
     @property
     def zones(self) -> ZoneOptions:
@@ -129,9 +136,10 @@ class AnalysisOptions:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of every option (None = the run's default)."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("regime", "renewal")}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("regime", "renewal", "layer")}
         d["regime"] = self.regime.as_dict()
         d["renewal"] = self.renewal.as_dict()
+        d["layer"] = self.layer.as_dict()
         return d
 
     def resolve(self, record: RunRecord) -> dict[str, Any]:
@@ -160,8 +168,12 @@ class AnalysisOptions:
         skip = self.skip if self.skip is not None else float(record.inputs["numerics"]["transient_revolutions"])
         # only when set: the cache keys of default analyses stay as they were
         tolerance = {k: True for k in ("allow_gaps", "skip_bad_frames") if getattr(self, k)}
+        # the layer is read off the cached section map, so it changes no cached file; a non-default
+        # choice still keys the cache, so that options.json records what the summary's layer used
+        layer = {"layer": self.layer.as_dict()} if self.layer != LayerOptions() else {}
         return {
             **tolerance,
+            **layer,
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),

@@ -39,6 +39,7 @@ from these files instead of recomputed (``force=True`` recomputes).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -57,6 +58,7 @@ from drumlig.analyse import export, heat, plots, series
 from drumlig.analyse.fields.ring import RingAverage, RingField, free_fall_speed
 from drumlig.analyse.fields.section import SectionField
 from drumlig.analyse.frames import FramePlan, plan_frames, read_checked
+from drumlig.analyse.layer import FlowingLayer, layer_of_map
 from drumlig.analyse.options import SECTION_MIN_COUNT, AnalysisOptions
 from drumlig.analyse.renewal import ContactRenewal, renewal_report
 from drumlig.analyse.regime import (
@@ -139,6 +141,17 @@ class RunAnalysis:
         """Result files by role (see :data:`ANALYSIS_FILES`)."""
         return {role: self.folder / name for role, name in ANALYSIS_FILES.items()}
 
+    @functools.cached_property
+    def layer(self) -> FlowingLayer | None:
+        """The flowing layer against the pipe, read off the section map and its fitted surface
+        (:func:`drumlig.analyse.layer.layer_of_map`, at ``options.layer``); None without a
+        surface fit, or for results recorded without the drum's speed."""
+        run = self.record.get("run", {})
+        if not all(isinstance(run.get(k), (int, float)) for k in ("drum_radius", "pipe_radius", "omega")):
+            return None
+        return layer_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
+                            float(run["omega"]), self.options.layer)
+
     @property
     def n_revolutions(self) -> int:
         return int(self.profile["n_revolutions"].iloc[0])
@@ -184,10 +197,19 @@ class RunAnalysis:
                 "voxel_size": self.record["resolved"]["voxel_size"],
             }
         )
+        row.update(_layer_row(self.layer))
         row.update(_renewal_row(self.renewal_summary))
         if self.heat is not None:  # only runs with [heat] gain these columns
             row.update({f"heat_{k}": _num(self.heat.get(k)) for k in ("heat_rate", "flux", "h", "nusselt", "bed_temperature")})
         return row
+
+
+def _layer_row(layer: FlowingLayer | None) -> dict[str, float]:
+    """The flowing-layer columns of a summary row (m; NaN without a surface fit)."""
+    if layer is None:
+        return dict.fromkeys(("layer_depth", "layer_zero_depth", "layer_pipe_bottom_depth", "layer_reach"), math.nan)
+    return {"layer_depth": layer.depth, "layer_zero_depth": layer.zero_depth,
+            "layer_pipe_bottom_depth": layer.pipe_bottom_depth, "layer_reach": layer.reach}
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:
