@@ -281,15 +281,14 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
         return None
     try:
         geometry = scene["inputs"]["geometry"]
-        rd = float(geometry["drum_radius"])
-        layer = layer_of_map(pd.read_csv(section), repose, rd, rd / float(geometry["ratio"]),
-                             float(scene["derived"]["omega"]))
-    except (OSError, KeyError, ValueError, pd.errors.ParserError):
+        rd, ratio, omega = float(geometry["drum_radius"]), float(geometry["ratio"]), float(scene["derived"]["omega"])
+        sec = pd.read_csv(section)
+        layer = layer_of_map(sec, repose, rd, rd / ratio, omega)
+        near = layer_of_map(sec, repose, rd, rd / ratio, omega, LayerOptions(offsets=near_offsets(ratio)))
+    except (OSError, KeyError, ValueError, pd.errors.ParserError):  # ConfigError is a ValueError
         return None
-    if layer is None:
+    if layer is None or near is None:
         return None
-    near = layer_of_map(pd.read_csv(section), repose, rd, rd / float(geometry["ratio"]),
-                        float(scene["derived"]["omega"]), LayerOptions(offsets=near_offsets(float(geometry["ratio"]))))
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
             "zero_depth_near": near.zero_depth, "reach_near": near.reach}
 
@@ -902,8 +901,10 @@ def reach_agreement(layers: pd.DataFrame, column: str) -> tuple[pd.DataFrame, pd
     """The reach rule on one reading of the reach (``column`` of the layer table): the certain BF
     and MU calls at beta >= 1 that have it, those the rule gets wrong (BF with reach >= 1, MU with
     reach <= 1), and the reach range of each call as text."""
+    if column not in layers:
+        return layers.iloc[:0], layers.iloc[:0], ""
     sel = layers[(layers["beta"] >= 1 - 1e-9) & layers["regime"].isin(["BF", "MU"])
-                 & certain(layers["uncertain"]) & layers[column].notna()] if column in layers else layers.iloc[:0]
+                 & certain(layers["uncertain"]) & layers[column].notna()]
     fits_call = np.where(sel["regime"] == "BF", sel[column] < 1, sel[column] > 1)
     ranges = "; ".join(f"reach of {g} {sel.loc[sel['regime'] == g, column].min():.2f}-"
                        f"{sel.loc[sel['regime'] == g, column].max():.2f}"
@@ -1098,7 +1099,8 @@ def claims(study: Study) -> list[Claim]:
             continue
         out.append(Claim(key, "3.1", text, "Fig. 2, Appendix A", "not measured: drumlig's ring fields and "
                          "summary hold no surface shape or bulk zones (the section maps do, by eye)" + (
-                             f"; the flowing layer's depth is `collect`'s {LAYER_FILE}, not beside this summary"
+                             f"; the flowing layer's depth is read from `collect`'s {LAYER_FILE}, which this "
+                             "source lacks (a drumlig analyse summary has it as layer_* columns)"
                              if key == "layer_fr" else ""), _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))
 
     # 3.2 zone claims: on Biflow points (the paper's section 3.2 is the Biflow regime)

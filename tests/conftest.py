@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from drumlig.render.scene import Output, small_scene
@@ -84,3 +87,30 @@ def settle_only(beta: float, out: Path, cache: Path, mesh_dumps: bool = False, t
     scene = small_scene(output=Output(mesh_dumps=mesh_dumps)).updated(
         fill={"beta": beta, "trim": trim}, numerics={"revolutions": 0.02})
     return render_run(scene, out, mesh_cache=cache)
+
+
+#: The paper's drum radius (m) and its speed at 20 rpm (rad/s), for the synthetic section maps.
+LAYER_RD = 0.2
+LAYER_OMEGA = 2 * math.pi / 3
+
+
+def section_map(slope, intercept, depth, u0=0.5, omega=LAYER_OMEGA, cell=0.008, rd=LAYER_RD, depth_slope=0.0):
+    """A synthetic cross-section map (``SectionField.to_dataframe()``'s columns ``x, y, vx, vy``)
+    whose flowing layer is known exactly: under the surface y = slope x + intercept the bed turns
+    rigidly with the drum (counter-clockwise, ``omega`` rad/s), and a flowing layer adds a downhill
+    velocity relative to it that falls linearly from ``u0`` (m/s) at the surface to zero at
+    ``depth + depth_slope * a`` (m), ``a`` the distance along the surface from its point nearest
+    the axis (positive uphill). Empty above the surface (one cell of margin, so that the surface
+    interpolates) and outside the drum."""
+    from drumlig.analyse.layer import surface_frame
+
+    c = np.arange(-rd + cell / 2, rd, cell)
+    x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
+    p0, t, n, _ = surface_frame(slope, intercept)
+    z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
+    along = -((x - p0[0]) * t[0] + (y - p0[1]) * t[1])
+    inside = (z >= -cell) & (np.hypot(x, y) < rd)
+    local = depth + depth_slope * along
+    rel = u0 * np.clip(1 - z / local, 0, None) if depth else 0 * z
+    vx, vy = -omega * y + rel * t[0], omega * x + rel * t[1]
+    return pd.DataFrame({"x": x, "y": y, "vx": np.where(inside, vx, np.nan), "vy": np.where(inside, vy, np.nan)})

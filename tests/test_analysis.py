@@ -17,7 +17,7 @@ from drumlig.analyse import per_run as analysis
 from drumlig.files import plain
 from drumlig.layout import ANALYSIS_FILES
 from drumlig.analyse.layer import LayerOptions
-from test_layer import section_map
+from conftest import section_map
 from drumlig.analyse.options import AnalysisOptions
 from drumlig.analyse.per_run import analyse_run
 from drumlig.analyse.study import analyse_runs
@@ -237,14 +237,16 @@ def test_the_flowing_layer_is_read_off_the_section_map(real, count_compute):
     assert row["layer_zero_depth"] == pytest.approx((omega * h + 0.5) / (omega + 0.5 / 0.07), abs=1e-3)
     assert row["layer_pipe_bottom_depth"] == pytest.approx(h + 0.02)
     assert row["layer_reach"] == pytest.approx(row["layer_pipe_bottom_depth"] / row["layer_zero_depth"])
-    # the defaults are recorded but key no cache (analyses made before the layer stay cached)
-    assert "layer" not in base.record["resolved"]
+    # the layer options key no cache (it is read off the stored map), but options.json says which were used
     n = len(count_compute)
     other = analyse_run(real, AnalysisOptions(layer=LayerOptions(base_fraction=0.5)))
-    assert not other.from_cache and len(count_compute) == n + 1
+    assert other.from_cache and len(count_compute) == n and "layer" not in other.record["resolved"]
     stored = json.loads((real / "analysis" / "options.json").read_text())
-    assert stored["resolved"]["layer"]["base_fraction"] == 0.5 and stored["options"]["layer"]["base_fraction"] == 0.5
+    assert stored["options"]["layer"]["base_fraction"] == 0.5 and stored["key"] == base.record["key"]
     assert dataclasses.replace(known, options=other.options).summary()["layer_depth"] == pytest.approx(0.5 * 0.07, abs=1e-3)
+    again = analyse_run(real)
+    assert again.from_cache and len(count_compute) == n
+    assert json.loads((real / "analysis" / "options.json").read_text())["options"]["layer"] == LayerOptions().as_dict()
 
 
 def test_a_crash_while_writing_keeps_the_previous_results(real, monkeypatch):

@@ -5,30 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from drumlig.analyse import layer as fl
 from drumlig.errors import ConfigError
-
-RD = 0.2
-OMEGA = 2 * math.pi / 3  # 20 rpm
-
-
-def section_map(slope, intercept, depth, u0=0.5, omega=OMEGA, cell=0.008, rd=RD):
-    """A drum's cross-section under the surface y = slope x + intercept: the bed turns rigidly with
-    the drum (counter-clockwise, ``omega``), and a flowing layer adds a downhill velocity relative
-    to it that falls linearly from ``u0`` at the surface to zero at ``depth``. Empty above the
-    surface (one cell of margin, so that the surface interpolates) and outside the drum."""
-    c = np.arange(-rd + cell / 2, rd, cell)
-    x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
-    p0, t, n, _ = fl.surface_frame(slope, intercept)
-    z = (x - p0[0]) * n[0] + (y - p0[1]) * n[1]
-    inside = (z >= -cell) & (np.hypot(x, y) < rd)
-    rel = u0 * np.clip(1 - z / depth, 0, None) if depth else 0 * z
-    vx, vy = -omega * y + rel * t[0], omega * x + rel * t[1]
-    return pd.DataFrame({"x": x, "y": y, "vx": np.where(inside, vx, np.nan), "vy": np.where(inside, vy, np.nan)})
-
+from conftest import LAYER_OMEGA as OMEGA, LAYER_RD as RD, section_map
 
 def test_surface_frame_is_the_line_and_its_normal():
     p0, t, n, h = fl.surface_frame(1.0, 0.03)
@@ -102,3 +83,20 @@ def test_layer_options_are_checked_and_scale_with_the_drum():
     assert small.offsets == (-0.06, 0.06)
     np.testing.assert_allclose(small.layer_depths, 0.5 * depth / 2, atol=1e-3)  # u0 halves at half the depth
     assert fl.layer_of_map(sec, {"angle": None, "error": "no surface"}, RD, 0.02, OMEGA) is None
+
+
+def test_offsets_are_uphill_and_every_option_reaches_the_reading():
+    # a layer that deepens uphill: 0.06 m at the point nearest the axis, +0.1 m per m along the surface
+    slope, intercept = 1.0, 0.03
+    sec = section_map(slope, intercept, 0.06, depth_slope=0.1)
+    repose = {"slope": slope, "intercept": intercept}
+    up, down = (fl.layer_of_map(sec, repose, RD, 0.02, OMEGA, fl.LayerOptions(offsets=(o,))) for o in (0.5, -0.5))
+    assert up.offsets == (0.1,) and down.offsets == (-0.1,)
+    assert up.depth == pytest.approx(0.9 * 0.07, abs=1e-3) and down.depth == pytest.approx(0.9 * 0.05, abs=1e-3)
+    # a peak threshold above the layer's 0.5 m/s finds no layer; the lab-frame depth does not need one
+    none = fl.layer_of_map(sec, repose, RD, 0.02, OMEGA, fl.LayerOptions(min_peak_fraction=0.5 / (OMEGA * RD) + 0.01))
+    assert all(math.isnan(d) for d in none.layer_depths) and math.isfinite(none.zero_depth)
+    # the step is the sampling of each normal: a coarse one moves the interpolated crossing
+    fine = fl.layer_of_map(sec, repose, RD, 0.02, OMEGA)
+    coarse = fl.layer_of_map(sec, repose, RD, 0.02, OMEGA, fl.LayerOptions(step=0.03))
+    assert coarse.zero_depth != pytest.approx(fine.zero_depth, abs=1e-4)

@@ -168,12 +168,10 @@ class AnalysisOptions:
         skip = self.skip if self.skip is not None else float(record.inputs["numerics"]["transient_revolutions"])
         # only when set: the cache keys of default analyses stay as they were
         tolerance = {k: True for k in ("allow_gaps", "skip_bad_frames") if getattr(self, k)}
-        # the layer is read off the cached section map, so it changes no cached file; a non-default
-        # choice still keys the cache, so that options.json records what the summary's layer used
-        layer = {"layer": self.layer.as_dict()} if self.layer != LayerOptions() else {}
+        # no layer here: it is read off the cached section map, so its options key no cache
+        # (analyse_run records them in options.json, also on a cache hit)
         return {
             **tolerance,
-            **layer,
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,
             "voxel_size_auto": self.voxel_size is None,
             "packing_every": int(self.packing_every),

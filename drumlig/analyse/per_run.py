@@ -39,7 +39,6 @@ from these files instead of recomputed (``force=True`` recomputes).
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
@@ -72,7 +71,7 @@ from drumlig.analyse.regime import (
 )
 from drumlig.dump import FrameIndex
 from drumlig.errors import AnalysisError, ConfigError
-from drumlig.files import plain, recover_folder, swap_folder
+from drumlig.files import plain, recover_folder, swap_folder, write_atomic
 from drumlig.layout import ANALYSIS_DIR, ANALYSIS_FILES, HEAT_FILES, PVD_FILE, SERIES_DIR
 from drumlig.render.record import RunRecord
 
@@ -141,16 +140,21 @@ class RunAnalysis:
         """Result files by role (see :data:`ANALYSIS_FILES`)."""
         return {role: self.folder / name for role, name in ANALYSIS_FILES.items()}
 
-    @functools.cached_property
+    @property
     def layer(self) -> FlowingLayer | None:
         """The flowing layer against the pipe, read off the section map and its fitted surface
-        (:func:`drumlig.analyse.layer.layer_of_map`, at ``options.layer``); None without a
-        surface fit, or for results recorded without the drum's speed."""
+        (:func:`drumlig.analyse.layer.layer_of_map`, at ``options.layer``; milliseconds, so not
+        stored). None without a surface fit, for results recorded without the drum's speed, or
+        for a map the reading cannot use (a hand-edited ``section.csv`` with repeated cells): the
+        layer is a by-product and never fails an analysis."""
         run = self.record.get("run", {})
         if not all(isinstance(run.get(k), (int, float)) for k in ("drum_radius", "pipe_radius", "omega")):
             return None
-        return layer_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
-                            float(run["omega"]), self.options.layer)
+        try:
+            return layer_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
+                                float(run["omega"]), self.options.layer)
+        except (KeyError, ValueError):
+            return None
 
     @property
     def n_revolutions(self) -> int:
@@ -487,6 +491,7 @@ def analyse_run(
     if not force:
         hit = _cached(run_dir, opts, key)
         if hit is not None:
+            _record_layer_options(hit)
             hit.record["run"].setdefault("fidelity", record.fidelity)  # analysed before it was recorded
             if paraview and not (hit.folder / SERIES_DIR / PVD_FILE).is_file():
                 series.export_series(run_dir, skip_bad=bool(resolved.get("skip_bad_frames", False)))
@@ -496,6 +501,17 @@ def analyse_run(
     result.record = _options_record(record, opts, resolved, plan, key, dumps, result.record)
     _publish_results(result, record, resolved, last_frame, paraview=paraview)
     return result
+
+
+def _record_layer_options(hit: RunAnalysis) -> None:
+    """Write the layer options of a cache hit into its ``options.json`` when they differ from the
+    stored ones: they key no cache (the layer is read off the stored map), but the record must say
+    what the summary's ``layer_*`` columns used."""
+    asked = plain(hit.options.layer.as_dict())
+    if hit.record.get("options", {}).get("layer") == asked:
+        return
+    hit.record.setdefault("options", {})["layer"] = asked
+    write_atomic(hit.folder / ANALYSIS_FILES["options"], json.dumps(plain(hit.record), indent=1, sort_keys=True))
 
 
 class _KeptFrames(_FramePass):
