@@ -2130,10 +2130,9 @@ def progress(study: Study) -> str:
 
 def _write_grid(path: str | None, tables: list[dict[str, Any]], header: str) -> None:
     if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         write_atomic(Path(path), grid_toml(tables, header))
         print(f"wrote {path} ({len(tables)} points)")
-
-
 
 
 def main(argv: Sequence[str] | None = None) -> int:
