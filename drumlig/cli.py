@@ -7,6 +7,7 @@ and exit code 1, never a traceback.
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -190,6 +191,11 @@ def _echo_run(result) -> None:
     click.echo(f"  {result.n_revolutions} revolution(s), {result.n_frames} ring frames, voxel {1e3 * res['voxel_size']:.3g} mm, "
                f"angle of repose {'n/a' if angle is None else f'{angle:.1f} deg'}; "
                f"results in {result.folder}{' (cached)' if result.from_cache else ''}")
+    layer = result.layer
+    if layer is not None and math.isfinite(layer.zero_depth):
+        depth = "n/a" if not math.isfinite(layer.depth) else f"{1e3 * layer.depth:.0f} mm"
+        click.echo(f"  flowing layer {depth} deep; downhill flow to {1e3 * layer.zero_depth:.0f} mm, the pipe's bottom "
+                   f"at {1e3 * layer.pipe_bottom_depth:.0f} mm below the surface (reach {layer.reach:.2f}, docs/outputs.md)")
     renewal = result.renewal_summary or {}
     if renewal.get("available"):
         ring, pipe = renewal["ring"], renewal["pipe"]

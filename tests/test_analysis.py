@@ -21,7 +21,7 @@ from conftest import section_map
 from drumlig.analyse.options import AnalysisOptions
 from drumlig.analyse.per_run import analyse_run
 from drumlig.analyse.study import analyse_runs
-from drumlig.cli import main, parse_length
+from drumlig.cli import _echo_run, main, parse_length
 from drumlig.errors import AnalysisError, ConfigError
 from drumlig.analyse.regime import RegimeOptions
 from drumlig.analyse.zones import ZoneOptions
@@ -220,7 +220,7 @@ def test_cache_force_and_option_change(real, count_compute):
     assert 0 < diff.max() < 0.01
 
 
-def test_the_flowing_layer_is_read_off_the_section_map(real, count_compute):
+def test_the_flowing_layer_is_read_off_the_section_map(real, count_compute, capsys):
     base = analyse_run(real)
     # the small scene's surface is too short to fit (2 columns): the layer columns say so
     assert json.loads((real / "analysis" / "repose.json").read_text())["angle"] is None
@@ -237,6 +237,11 @@ def test_the_flowing_layer_is_read_off_the_section_map(real, count_compute):
     assert row["layer_zero_depth"] == pytest.approx((omega * h + 0.5) / (omega + 0.5 / 0.07), abs=1e-3)
     assert row["layer_pipe_bottom_depth"] == pytest.approx(h + 0.02)
     assert row["layer_reach"] == pytest.approx(row["layer_pipe_bottom_depth"] / row["layer_zero_depth"])
+    _echo_run(known)
+    said = capsys.readouterr().out
+    assert f"flowing layer {1e3 * row['layer_depth']:.0f} mm deep" in said and f"reach {row['layer_reach']:.2f}" in said
+    _echo_run(base)
+    assert "flowing layer" not in capsys.readouterr().out  # no surface fit, no line
     # the layer options key no cache (it is read off the stored map), but options.json says which were used
     n = len(count_compute)
     other = analyse_run(real, AnalysisOptions(layer=LayerOptions(base_fraction=0.5)))
