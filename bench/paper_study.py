@@ -2090,9 +2090,26 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
 # ----------------------------------------------------------------------------------- progress
 
 
-def progress(study: Study) -> str:
+def higher_fidelity_lines(higher: Study) -> list[str]:
+    """One line per called run of a higher-fidelity record (``rerun-uncertain --at-fidelity``):
+    its call, under share with its revolution spread, and the second criterion where it
+    disagrees, which is what leaves a call with a clear share uncertain."""
+    out = []
+    for r in higher.called.sort_values(["config", "rpm", "beta"]).itertuples():
+        second = getattr(r, "second_regime", None)
+        spread = pd.to_numeric(getattr(r, "under_share_rev_std", np.nan), errors="coerce")
+        out.append(f"{r.config} {r.rpm:g} rpm beta {r.beta:g} at {r.fidelity}: {r.regime}"
+                   f"{'' if r.uncertain is False else ' (uncertain)'}, s {r.under_share:.3f}"
+                   + (f" +- {spread:.3f} over {r.n_revolutions:g} revolutions" if np.isfinite(spread) else "")
+                   + (f"; the second criterion says {second}" if isinstance(second, str) and second != r.regime else "")
+                   + (f"; {float(r.cpu_s):.0f} core-s" if pd.notna(r.cpu_s) else ""))
+    return out
+
+
+def progress(study: Study, higher: Study | None = None) -> str:
     """What of the campaign is done and what is pending: stage 1 against the plan, stage 2, the
-    uncertain calls, failed or skipped runs, and the engine CPU the runs took."""
+    uncertain calls (and what a higher-fidelity record ``higher`` found for them), failed or
+    skipped runs, and the engine CPU the runs took."""
     df = study.summary
     called = study.called
     n_plan = len(plan_points())
@@ -2122,6 +2139,9 @@ def progress(study: Study) -> str:
         out += ["", "## Bracketing", ""] + [f"- {l}" for l in lines_out]
     if lines3:
         out += ["", "## Uncertain calls", ""] + [f"- {l}" for l in lines3]
+    if higher is not None and not higher.called.empty:
+        out += ["", f"## At a higher fidelity ({Path(higher.source).parent.name}/)", ""]
+        out += [f"- {l}" for l in higher_fidelity_lines(higher)]
     return "\n".join(out) + "\n"
 
 
@@ -2171,6 +2191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("progress", help="what is done and pending, and the CPU so far")
     src_args(p)
     p.add_argument("--out", help="markdown file to write")
+    p.add_argument("--higher", help="the collected record of the higher-fidelity reruns (summary.csv)")
     p = sub.add_parser("collect", help="summary.csv + profiles.csv of a folder of runs, to commit")
     p.add_argument("runs")
     p.add_argument("--out", required=True)
@@ -2247,7 +2268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         _write_grid(a.write, tables, header)
         return 0
     if a.cmd == "progress":
-        text = progress(load_study(a.src, a.regimes, a.assume_fidelity, a.fidelity, one_fidelity=False))
+        text = progress(load_study(a.src, a.regimes, a.assume_fidelity, a.fidelity, one_fidelity=False),
+                        load_study(a.higher, one_fidelity=False) if a.higher else None)
         print(text, end="")
         if a.out:
             write_atomic(Path(a.out), text)

@@ -727,6 +727,16 @@ def test_progress_counts_the_plan(tmp_path):
     assert "Stage 2 (beta 3, 4): 2 point(s) to render now" in text  # C2 20 rpm: no MU by beta 2
     assert "Uncertain calls: 1 of 8; 1 second-seed run(s)" in text
     assert "Runs without a call: 1" in text and "750 core-s" in text
+    assert "## At a higher fidelity" not in text
+    # what a higher-fidelity record found for a point: its call, share and spread, the second criterion
+    (tmp_path / "hf").mkdir()
+    hf = [dict(row(config="C1", rpm=10.0, beta=0.0, uncertain=True, fidelity="standard", cpu_s=1300.0),
+               under_share=0.851, under_share_rev_std=0.006, n_revolutions=3, second_regime="MD"),
+          dict(row(config="C1", rpm=10.0, beta=1.0, fidelity="standard"), under_share=0.5, second_regime="BF")]
+    text = ps.progress(study_of(rows, tmp_path), study_of(hf, tmp_path / "hf"))
+    assert ("- C1 10 rpm beta 0 at standard: BF (uncertain), s 0.851 +- 0.006 over 3 revolutions; the second "
+            "criterion says MD; 1300 core-s") in text
+    assert "- C1 10 rpm beta 1 at standard: BF, s 0.500\n" in text + "\n"  # criteria agree: not said
 
 
 def test_nothing_finished_yet_is_said_not_crashed_on(tmp_path, monkeypatch):
