@@ -943,8 +943,8 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
            f"{BASE_FRACTION:g} of its peak.",
            "",
            "The maps average the analysed revolutions of one run (2 at `fast`). The figure (`flowing_layer.png`,",
-           "`.pdf`, written beside this page) sets the two depths against each other: Monoflow-up below the",
-           "diagonal, Monoflow-down left of the dotted line.", "",
+           "`.pdf`, written beside this page) sets the two depths against each other, read far from the pipe",
+           "(left) and at it (right): Monoflow-up below the diagonal, Monoflow-down left of the dotted line.", "",
            "![The pipe's bottom against the depth of the downhill flow](flowing_layer.png)", ""]
     for name, study in sources:
         df = study.layers
@@ -1634,39 +1634,50 @@ FIGURES: dict[str, Callable[..., FigureResult]] = {
 
 
 def fig_layer(sources: Sequence[tuple[str, Study]], out: Path) -> FigureResult:
-    """The pipe's bottom depth against the depth of the downhill flow, per run with a section map:
-    regime as marker (hollow: uncertain), the campaign filled by pipe, the cause runs grey-edged;
-    the line where the two depths meet (reach 1) and the fitted surface (pipe bottom at 0)."""
+    """The pipe's bottom depth against the depth of the downhill flow, per run with a section map,
+    read far from the pipe (the claim's reading) and, in a second panel, at the pipe (the
+    sensitivity, :data:`NEAR_CLEARANCE`): regime as marker (hollow: uncertain), the campaign
+    filled by pipe, the cause runs grey; the line where the two depths meet (reach 1) and the
+    fitted surface (pipe bottom at 0)."""
     plots = _mpl()
     from matplotlib.lines import Line2D
 
-    fig, ax = plots.new_figure((4.6, 4.0))
+    fig, axes = plots.new_figure((8.4, 4.0), ncols=2, sharex=True, sharey=True)
     mm = 1000.0
     notes: list[str] = []
     colours = _cmap(CONFIGS.values(), "plasma")
     top = 0.0
+    offsets = sorted({abs(o) for o in LAYER_OFFSETS})
+    readings = (("zero_depth", f"far from the pipe: normals at ±{' and ±'.join(f'{o:g}' for o in offsets)} m"),
+                ("zero_depth_near", f"at the pipe: normals {NEAR_CLEARANCE:g} $R_d$ from its wall"))
     for i, (name, study) in enumerate(sources):
         df = study.layers
         if df is None or df.empty:
             notes.append(f"{name}: no section map")
             continue
         cause = i > 0  # the first source is the campaign, the others cause runs
-        for r in df.itertuples():
-            st = plots.REGIME_STYLE.get(r.regime)
-            if st is None or not np.isfinite(r.zero_depth):
+        for ax, (column, _title) in zip(axes, readings):
+            if column not in df:
                 continue
-            colour = "0.55" if cause else colours[float(r.ratio)]
-            face = "none" if r.uncertain is not False else colour
-            ax.scatter(r.pipe_bottom_depth * mm, r.zero_depth * mm, marker=st["marker"], s=30, facecolors=face,
-                       edgecolors=colour, lw=1.0, zorder=3)
-            top = max(top, r.pipe_bottom_depth * mm, r.zero_depth * mm)
+            for r in df.itertuples():
+                st = plots.REGIME_STYLE.get(r.regime)
+                depth = getattr(r, column)
+                if st is None or not np.isfinite(depth):
+                    continue
+                colour = "0.55" if cause else colours[float(r.ratio)]
+                face = "none" if r.uncertain is not False else colour
+                ax.scatter(r.pipe_bottom_depth * mm, depth * mm, marker=st["marker"], s=30, facecolors=face,
+                           edgecolors=colour, lw=1.0, zorder=3)
+                top = max(top, r.pipe_bottom_depth * mm, depth * mm)
     top = 10 * math.ceil(top / 10 + 0.5)
-    ax.plot([0, top], [0, top], color="k", lw=0.9, ls="--")
-    ax.axvline(0.0, color="k", lw=0.7, ls=":")
-    ax.set_xlim(min(-20.0, ax.get_xlim()[0]), top)
-    ax.set_ylim(0, top)
-    ax.set_xlabel(r"depth of the pipe's bottom below the fitted surface, $h + R_p$ (mm)")
-    ax.set_ylabel("depth where the flow turns uphill (lab frame, mm)")
+    for ax, (_column, title) in zip(axes, readings):
+        ax.plot([0, top], [0, top], color="k", lw=0.9, ls="--")
+        ax.axvline(0.0, color="k", lw=0.7, ls=":")
+        ax.set_title(title, fontsize="small")
+        ax.set_xlabel(r"pipe's bottom below the fitted surface, $h + R_p$ (mm)")
+    axes[0].set_xlim(min(-20.0, axes[0].get_xlim()[0]), top)
+    axes[0].set_ylim(0, top)
+    axes[0].set_ylabel("depth where the flow turns uphill (lab frame, mm)")
     handles = [Line2D([], [], ls="", marker=st["marker"], color="k", label=st["label"])
                for st in plots.REGIME_STYLE.values()]
     campaign = sources[0][1].layers if sources else None
@@ -1677,7 +1688,7 @@ def fig_layer(sources: Sequence[tuple[str, Study]], out: Path) -> FigureResult:
     handles += [Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="uncertain call (hollow)"),
                 Line2D([], [], color="k", lw=0.9, ls="--", label="the two depths equal (reach 1)"),
                 Line2D([], [], color="k", lw=0.7, ls=":", label="pipe's bottom at the surface")]
-    ax.legend(handles=handles, fontsize=6.5, frameon=False, loc="upper left")
+    axes[0].legend(handles=handles, fontsize=6.5, frameon=False, loc="upper left")
     return FigureResult("flowing_layer", _save(fig, out, "flowing_layer"), notes, fig)
 
 

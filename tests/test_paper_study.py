@@ -661,6 +661,8 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     ax = fig.fig.axes[0]
     assert "pipe's bottom" in ax.get_xlabel() and "uphill" in ax.get_ylabel()
     assert sum(len(c.get_offsets()) for c in ax.collections) == 2  # one marker per run
+    near = fig.fig.axes[1]  # the near-pipe reading beside it
+    assert "at the pipe" in near.get_title() and sum(len(c.get_offsets()) for c in near.collections) == 2
     # run again with a new call and no section map: the old depth does not stay beside the new call
     third = tmp_path / "third"
     _fake_run(third, "C2_fr0.089_b2.00", src, 100.0)
