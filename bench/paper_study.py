@@ -631,11 +631,12 @@ def _point_key(config: str, rpm: float, beta: float) -> tuple[str, float, float]
     return config, round(float(rpm), 3), round(float(beta), 3)
 
 
-def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED,
-                    at_fidelity: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity: str | None = None,
+                    higher: pd.DataFrame | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """The runs to repeat: every call flagged uncertain at a second seed, unless its point already
     has a run at ``seed``; and points whose seeds disagree or stay uncertain at both, for a higher
-    fidelity.
+    fidelity, unless ``higher`` (the collected record of the higher-fidelity reruns) already has a
+    call for the point: at ``at_fidelity`` when it is given, at any fidelity otherwise.
 
     Returns the grid tables and one line per point. The tables are the second-seed runs, or, with
     ``at_fidelity`` (a preset name, rendered by ``drumlig sweep --fidelity``), the points for the
@@ -643,6 +644,7 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED,
     """
     if at_fidelity is not None:
         get_fidelity(at_fidelity)  # ConfigError naming the presets
+    done_higher = _higher_calls(higher, at_fidelity)
     tables, lines = [], []
     for (config, rpm, beta), grp in called_runs(summary).groupby(["config", "rpm", "beta"], sort=True):
         seeds = set(pd.to_numeric(grp["seed"], errors="coerce").dropna().astype(int))
@@ -650,10 +652,12 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED,
         label = f"{config} {rpm:g} rpm beta {beta:g}"
         if len(grp) >= 2:
             if grp["regime"].nunique() > 1 or unsure.all():
+                found = done_higher.get(_point_key(config, rpm, beta))
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
-                             f"{' (all uncertain)' if unsure.all() else ''}: rerun at a higher fidelity"
-                             + (f" -> {at_fidelity}" if at_fidelity else ""))
-                if at_fidelity:
+                             f"{' (all uncertain)' if unsure.all() else ''}: "
+                             + (f"run at {found}" if found else "rerun at a higher fidelity"
+                                + (f" -> {at_fidelity}" if at_fidelity else "")))
+                if at_fidelity and not found:
                     tables.append(_point_table(config, rpm, beta))
             continue
         if at_fidelity or not unsure.any() or seed in seeds:
@@ -664,6 +668,19 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED,
         reason = "no uncertain flag recorded" if row["uncertain"] is None else "uncertain"
         lines.append(f"{label}: {row['regime']} ({reason}) -> {name}")
     return tables, lines
+
+
+def _higher_calls(higher: pd.DataFrame | None, fidelity: str | None) -> dict[tuple, str]:
+    """The points ``higher`` has a call for (at ``fidelity``, or at any with None), each with its
+    calls as text ("standard: BF (uncertain)")."""
+    if higher is None or higher.empty:
+        return {}
+    found: dict[tuple, list[str]] = {}
+    for r in called_runs(higher).itertuples():
+        if fidelity is None or str(r.fidelity) == fidelity:
+            found.setdefault(_point_key(r.config, r.rpm, r.beta), []).append(
+                f"{r.fidelity}: {r.regime}{'' if r.certain else ' (uncertain)'}")
+    return {k: "; ".join(v) for k, v in found.items()}
 
 
 # ----------------------------------------------------------------------------------- per point
@@ -2127,7 +2144,7 @@ def progress(study: Study, higher: Study | None = None) -> str:
     n_done1 = n_plan - len(pending_points(df))
     stage2, lines2 = extension(df)
     outward, lines_out = bracketing(df)
-    reruns, lines3 = rerun_selection(df)
+    reruns, lines3 = rerun_selection(df, higher=higher.summary if higher is not None else None)
     other = df[~df["has_call"]]
     cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
     unsure = int((~certain(called["uncertain"])).sum())
@@ -2194,6 +2211,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=SECOND_SEED)
     p.add_argument("--at-fidelity", help="write the points that need a higher fidelity instead, with the command "
                                          "that renders them at this preset into runs-PRESET/")
+    p.add_argument("--higher", help="the collected record of the higher-fidelity reruns (summary.csv): "
+                                    "its points are not listed again")
     p = sub.add_parser("pending", help="the stage-1 points still without a call, most wanted first")
     p.add_argument("src", nargs="?", help="collected summary.csv or folder of runs (none: the whole plan)")
     p.add_argument("--first", type=int, help="only the N most wanted")
@@ -2247,7 +2266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"(from {Path(a.src).name}).\nWritten by `python bench/paper_study.py bracket`; run it again "
                       f"after these.\n  {sweep_command('THIS_FILE')}")
         else:
-            tables, lines = rerun_selection(summary, a.seed, a.at_fidelity)
+            higher = load_study(a.higher, one_fidelity=False).summary if a.higher else None
+            tables, lines = rerun_selection(summary, a.seed, a.at_fidelity, higher)
             header = (f"The uncertain calls of {Path(a.src).name} at seed root {a.seed}.\n"
                       f"Written by `python bench/paper_study.py rerun-uncertain`.\n  {sweep_command('THIS_FILE')}")
             if a.at_fidelity:

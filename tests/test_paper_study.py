@@ -269,6 +269,20 @@ def test_rerun_selection():
         ps.rerun_selection(pd.DataFrame(rows), at_fidelity="bogus")
 
 
+def test_rerun_at_fidelity_skips_the_points_the_higher_record_has():
+    rows = [row(beta=b, uncertain=True, seed=s) for b in (1.0, 2.0) for s in (10007, 20011)]
+    higher = pd.DataFrame([row(beta=2.0, uncertain=True, fidelity="standard")])
+    tables, lines = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="standard", higher=higher)
+    assert [t["fill"]["beta"] for t in tables] == [1.0]
+    assert any("beta 2" in l and l.endswith("run at standard: BF (uncertain)") for l in lines)
+    # a call at another preset is not the one asked for: the point is listed for this one
+    tables, _ = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="paper", higher=higher)
+    assert sorted(t["fill"]["beta"] for t in tables) == [1.0, 2.0]
+    # without a preset (progress), any higher-fidelity call counts
+    _, lines = ps.rerun_selection(pd.DataFrame(rows), higher=higher)
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 1
+
+
 def test_rerun_at_fidelity_cli_writes_the_grid_and_refuses_unknown_presets(tmp_path, capsys):
     rows = [row(beta=2.0, uncertain=True), row(beta=2.0, uncertain=True, seed=20011)]
     src = tmp_path / "summary.csv"
@@ -279,6 +293,11 @@ def test_rerun_at_fidelity_cli_writes_the_grid_and_refuses_unknown_presets(tmp_p
     assert "--fidelity paper" in grid.read_text() and grid.read_text().count("[[scene]]") == 1
     with pytest.raises(ConfigError):
         ps.main(["rerun-uncertain", str(src), "--at-fidelity", "bogus"])
+    higher = tmp_path / "higher.csv"
+    pd.DataFrame([row(beta=2.0, uncertain=False, fidelity="paper")]).to_csv(higher, index=False)
+    assert ps.main(["rerun-uncertain", str(src), "--at-fidelity", "paper", "--higher", str(higher),
+                    "--write", str(grid)]) == 0
+    assert "run at paper: BF" in capsys.readouterr().out and "[[scene]]" not in grid.read_text()
 
 
 def test_committed_grid_file_is_the_plan_and_parses(tmp_path):
@@ -739,6 +758,7 @@ def test_progress_counts_the_plan(tmp_path):
     assert ("- C1 10 rpm beta 0 at standard: BF (uncertain), s 0.851 +- 0.006 over 3 revolutions; the second "
             "criterion says MD; 1300 core-s") in text
     assert "- C1 10 rpm beta 1 at standard: BF, s 0.500\n" in text + "\n"  # criteria agree: not said
+    assert "Uncertain calls: 1 of 8; 1 second-seed run(s) to render, 0 point(s) for a higher fidelity" in text
 
 
 def test_nothing_finished_yet_is_said_not_crashed_on(tmp_path, monkeypatch):
