@@ -46,7 +46,7 @@ import os
 import sys
 import tempfile
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -882,6 +882,45 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
+def _surface_claims(called: pd.DataFrame, n_runs: int) -> list[Claim]:
+    """The two claims on the free surface's curving (:mod:`drumlig.analyse.surface`): that it
+    grows with Fr, and that with a bigger pipe it is there at a lower Fr (larger at equal Fr).
+    Curving is the S's size, ``|surface_s|`` in mm: the odd part of the surface, which a pipe
+    on the axis, in the middle of the span, hardly makes (it bows the surface instead)."""
+    texts = {"curvy_fr": "the surface of the flow becomes curvy as Fr rises (visible in MU)",
+             "curvy_pipe": "with bigger pipes the curved surface appears at a lower Fr"}
+    col = called["surface_s"] if "surface_s" in called else pd.Series(np.nan, index=called.index)
+    sub = called.assign(s_mm=1e3 * pd.to_numeric(col, errors="coerce").abs()).dropna(subset=["s_mm"])
+    if sub.empty:
+        why = "the record's runs were analysed before drumlig read the surface's shape (surface_s)"
+        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_s"),
+                      "needs surface_s, which drumlig analyse writes") for k, t in texts.items()]
+    pts = (sub.groupby(["config", "rpm", "beta"], as_index=False)
+           .agg(froude=("froude", "mean"), ratio=("ratio", "mean"), s_mm=("s_mm", "mean"), n_seeds=("run", "size")))
+    pts["pipe"] = 1.0 / pts["ratio"].astype(float)
+    extra = ("; |S| is the size of the free surface's S, the Legendre P3 coefficient of its heights in the repose "
+             "fit's columns (drumlig.analyse.surface), in mm; at the runs analysed since drumlig reads it "
+             f"({len(sub)} of {n_runs})")
+    out = []
+    for key, x, by, xname, figure in (("curvy_fr", "froude", ["config", "beta"], "Fr", "Fig. 2, Appendix A"),
+                                      ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd", "Fig. 2, Appendix A")):
+        c = _trend_claim(key, "3.1", texts[key], figure, pts, x, "s_mm", by, "rises", xname, extra, unit=" mm")
+        listed = "; ".join(
+            f"{' '.join(_series_label(k, v) for k, v in zip(by, vals))}: "
+            + ", ".join(f"{_x_label(x, r)} {r.s_mm:.1f}" for r in g.sort_values(x).itertuples())
+            for vals, g in pts.groupby(by, sort=True) if g[x].nunique() >= 3)
+        out.append(replace(c, measured=c.measured + (f" (|S| mm: {listed})" if listed else "")))
+    return out
+
+
+def _series_label(key: str, value: Any) -> str:
+    return str(value) if key == "config" else f"beta {value:g}" if key == "beta" else f"{value:g} rpm"
+
+
+def _x_label(x: str, r: Any) -> str:
+    return f"Fr {r.froude:.3g}" if x == "froude" else f"{r.config}"
+
+
 #: The share of the calls the flowing layer's reach must predict for the paper's reading of the
 #: upper boundary to hold (the others are listed in the row).
 REACH_AGREEMENT = 0.9
@@ -1105,17 +1144,16 @@ def claims(study: Study) -> list[Claim]:
                          f"({len(db)}); difference {_fmt_err(diff, SIGMAS * se)} deg",
                          "holds" if diff > SIGMAS * se else "does not hold", test))
 
-    # 3.1: what the ring fields do not measure (the surface shape and the drum's bulk): said, not guessed
-    for key, text in (("curvy_fr", "the surface of the flow becomes curvy as Fr rises (visible in MU)"),
-                      ("curvy_pipe", "with bigger pipes the curved surface appears at a lower Fr"),
-                      ("layer_fr", "the flowing layers widen with Fr"),
+    # 3.1: the surface's S, then what the ring fields do not measure (the drum's bulk): said, not guessed
+    out += _surface_claims(study.called, n_runs)
+    for key, text in (("layer_fr", "the flowing layers widen with Fr"),
                       ("central_beta", "the central zone shrinks as beta drops while the moving band at the "
                        "drum's edge widens")):
         if key == "layer_fr" and study.layers is not None and not study.layers.empty:
             out += _layer_claims(study.layers)
             continue
         out.append(Claim(key, "3.1", text, "Fig. 2, Appendix A", "not measured: drumlig's ring fields and "
-                         "summary hold no surface shape or bulk zones (the section maps do, by eye)" + (
+                         "summary hold no bulk zones (the section maps do, by eye)" + (
                              f"; the flowing layer's depth is read from `collect`'s {LAYER_FILE}, which this "
                              "source lacks (a drumlig analyse summary has it as layer_* columns)"
                              if key == "layer_fr" else ""), _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))

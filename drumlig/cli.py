@@ -196,6 +196,10 @@ def _echo_run(result) -> None:
         depth = "n/a" if not math.isfinite(layer.depth) else f"{1e3 * layer.depth:.0f} mm"
         click.echo(f"  flowing layer {depth} deep; downhill flow to {1e3 * layer.zero_depth:.0f} mm, the pipe's bottom "
                    f"at {1e3 * layer.pipe_bottom_depth:.0f} mm below the surface (reach {layer.reach:.2f}, docs/outputs.md)")
+    shape = result.surface
+    if shape is not None:
+        click.echo(f"  free surface: S {1e3 * shape.s:+.1f} mm, bow {1e3 * shape.bow:+.1f} mm, "
+                   f"{1e3 * shape.residual:.1f} mm rms from its line over {shape.n_columns} columns")
     renewal = result.renewal_summary or {}
     if renewal.get("available"):
         ring, pipe = renewal["ring"], renewal["pipe"]

@@ -472,3 +472,20 @@ def test_end_band_bench_reads_a_linked_copy(tmp_path, mesh_cache):
     assert rows[0]["s"] == pytest.approx(own.regime.evidence["under_share"])
     assert rows[0]["call"] == own.regime.regime
     assert all(math.isfinite(r["s"]) for r in rows)
+
+
+def test_the_surface_shape_is_read_off_the_repose_fit(real, capsys):
+    base = analyse_run(real)
+    # no surface fit on the small scene: NaN columns and no line
+    assert base.surface is None and all(math.isnan(base.summary()[k]) for k in
+                                        ("surface_bow", "surface_s", "surface_residual"))
+    _echo_run(base)
+    assert "free surface" not in capsys.readouterr().out
+    x = np.linspace(-0.12, 0.12, 25)
+    y = 0.6 * x + 0.01 - 0.004 * (5 * (x / 0.12) ** 3 - 3 * (x / 0.12)) / 2  # an S of -4 mm (P3)
+    known = dataclasses.replace(base, repose={"angle": 31.0, "x": list(x), "y_surface": list(y)})
+    row = known.summary()
+    assert row["surface_s"] == pytest.approx(-0.004) and abs(row["surface_bow"]) < 1e-12
+    assert row["surface_residual"] == pytest.approx(known.surface.residual) and row["surface_residual"] > 0.001
+    _echo_run(known)
+    assert "free surface: S -4.0 mm, bow +0.0 mm" in capsys.readouterr().out

@@ -69,6 +69,7 @@ from drumlig.analyse.regime import (
     summary_record,
     zone_metrics,
 )
+from drumlig.analyse.surface import SurfaceShape, shape_of_repose
 from drumlig.dump import FrameIndex
 from drumlig.errors import AnalysisError, ConfigError
 from drumlig.files import plain, recover_folder, swap_folder, write_atomic
@@ -157,6 +158,12 @@ class RunAnalysis:
             return None
 
     @property
+    def surface(self) -> SurfaceShape | None:
+        """The free surface's bow and S (:func:`drumlig.analyse.surface.shape_of_repose`), from
+        the columns of the repose fit; None without a fit."""
+        return shape_of_repose(self.repose)
+
+    @property
     def n_revolutions(self) -> int:
         return int(self.profile["n_revolutions"].iloc[0])
 
@@ -196,6 +203,7 @@ class RunAnalysis:
                 "under_share_rev_std": _num(ev.get("under_share_rev_std")),
                 "rev_agreement": _num(ev.get("rev_agreement")),
                 "angle_of_repose": _num(self.repose.get("angle")),
+                **_surface_row(self.surface),
                 "n_revolutions": self.n_revolutions,
                 "n_frames": self.n_frames,
                 "voxel_size": self.record["resolved"]["voxel_size"],
@@ -214,6 +222,14 @@ def _layer_row(layer: FlowingLayer | None) -> dict[str, float]:
         return dict.fromkeys(("layer_depth", "layer_zero_depth", "layer_pipe_bottom_depth", "layer_reach"), math.nan)
     return {"layer_depth": layer.depth, "layer_zero_depth": layer.zero_depth,
             "layer_pipe_bottom_depth": layer.pipe_bottom_depth, "layer_reach": layer.reach}
+
+
+def _surface_row(shape: SurfaceShape | None) -> dict[str, float]:
+    """The surface-shape columns of a summary row (m; NaN without a surface fit)."""
+    keys = ("surface_bow", "surface_s", "surface_residual")
+    if shape is None:
+        return dict.fromkeys(keys, math.nan)
+    return dict(zip(keys, (shape.bow, shape.s, shape.residual)))
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:
