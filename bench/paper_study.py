@@ -885,31 +885,41 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
 def _surface_claims(called: pd.DataFrame, n_runs: int) -> list[Claim]:
     """The two claims on the free surface's curving (:mod:`drumlig.analyse.surface`): that it
     grows with Fr, and that with a bigger pipe it is there at a lower Fr (larger at equal Fr).
-    Curving is the S's size, ``|surface_s|`` in mm: the odd part of the surface, which a pipe
-    on the axis, in the middle of the span, hardly makes (it bows the surface instead)."""
+
+    The paper judges "curvy" by eye and counts the pipe's own deflection of the flow in it, so the
+    measure is the whole departure from a straight surface, the rms of the surface heights about
+    the repose fit's line (``surface_residual``, mm); the S (odd, the drum's cascading bend) and
+    the bow (even, where a pipe on the axis bends the surface) are listed beside it."""
     texts = {"curvy_fr": "the surface of the flow becomes curvy as Fr rises (visible in MU)",
              "curvy_pipe": "with bigger pipes the curved surface appears at a lower Fr"}
-    col = called["surface_s"] if "surface_s" in called else pd.Series(np.nan, index=called.index)
-    sub = called.assign(s_mm=1e3 * pd.to_numeric(col, errors="coerce").abs()).dropna(subset=["s_mm"])
+    cols = ("surface_residual", "surface_s", "surface_bow")
+    mm = {c: 1e3 * pd.to_numeric(called[c], errors="coerce") if c in called else pd.Series(np.nan, index=called.index)
+          for c in cols}
+    sub = called.assign(curve_mm=mm["surface_residual"], s_mm=mm["surface_s"], bow_mm=mm["surface_bow"])
+    sub = sub.dropna(subset=["curve_mm"])
     if sub.empty:
-        why = "the record's runs were analysed before drumlig read the surface's shape (surface_s)"
-        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_s"),
-                      "needs surface_s, which drumlig analyse writes") for k, t in texts.items()]
+        why = "the record's runs were analysed before drumlig read the surface's shape (surface_*)"
+        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_residual"),
+                      "needs surface_residual, which drumlig analyse writes") for k, t in texts.items()]
     pts = (sub.groupby(["config", "rpm", "beta"], as_index=False)
-           .agg(froude=("froude", "mean"), ratio=("ratio", "mean"), s_mm=("s_mm", "mean"), n_seeds=("run", "size")))
+           .agg(froude=("froude", "mean"), ratio=("ratio", "mean"), curve_mm=("curve_mm", "mean"),
+                s_mm=("s_mm", "mean"), bow_mm=("bow_mm", "mean"), n_seeds=("run", "size")))
     pts["pipe"] = 1.0 / pts["ratio"].astype(float)
-    extra = ("; |S| is the size of the free surface's S, the Legendre P3 coefficient of its heights in the repose "
-             "fit's columns (drumlig.analyse.surface), in mm; at the runs analysed since drumlig reads it "
+    extra = ("; the curving is the rms distance (mm) of the free surface's heights from the repose fit's line, in "
+             "its columns (|x| < 0.6 Rd, clear of the pipe; drumlig.analyse.surface); listed as rms (S, bow), the "
+             "Legendre P3 and P2 parts; at the runs analysed since drumlig reads it "
              f"({len(sub)} of {n_runs})")
     out = []
-    for key, x, by, xname, figure in (("curvy_fr", "froude", ["config", "beta"], "Fr", "Fig. 2, Appendix A"),
-                                      ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd", "Fig. 2, Appendix A")):
-        c = _trend_claim(key, "3.1", texts[key], figure, pts, x, "s_mm", by, "rises", xname, extra, unit=" mm")
+    for key, x, by, xname in (("curvy_fr", "froude", ["config", "beta"], "Fr"),
+                              ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd")):
+        c = _trend_claim(key, "3.1", texts[key], "Fig. 2, Appendix A", pts, x, "curve_mm", by, "rises", xname, extra,
+                         unit=" mm")
         listed = "; ".join(
             f"{' '.join(_series_label(k, v) for k, v in zip(by, vals))}: "
-            + ", ".join(f"{_x_label(x, r)} {r.s_mm:.1f}" for r in g.sort_values(x).itertuples())
+            + ", ".join(f"{_x_label(x, r)} {r.curve_mm:.1f} ({r.s_mm:+.1f}, {r.bow_mm:+.1f})"
+                        for r in g.sort_values(x).itertuples())
             for vals, g in pts.groupby(by, sort=True) if g[x].nunique() >= 3)
-        out.append(replace(c, measured=c.measured + (f" (|S| mm: {listed})" if listed else "")))
+        out.append(replace(c, measured=c.measured + (f" (mm: {listed})" if listed else "")))
     return out
 
 

@@ -66,7 +66,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     assert verdict(s, "z2_moving").verdict == "holds"
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
-    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no surface_s)"
+    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no surface_residual)"
     assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; not measured)"
 
 
@@ -773,20 +773,20 @@ def test_nothing_finished_yet_is_said_not_crashed_on(tmp_path, monkeypatch):
     assert "Stage 1: 0 of 112" in ps.progress(s)
 
 
-def test_the_surface_claims_read_the_size_of_the_s(tmp_path):
+def test_the_surface_claims_read_the_surface_s_departure_from_its_line(tmp_path):
     rng = np.random.default_rng(5)
-    # |S| grows with Fr (10 mm per 0.1 of Fr) and with the pipe (a sign flip does not matter: the size counts)
-    rows = [row(config=c, rpm=rpm, beta=1.0, surface_s=(-1) ** i * 1e-3 * (2 + 100 * ps.froude(rpm) + 10 / ps.CONFIGS[c]
-                                                                      + rng.normal(0, 0.05)))
-            for i, (c, rpm) in enumerate((c, rpm) for c in ("C1", "C2", "C3") for rpm in (10.0, 30.0, 40.0))]
+    # the rms grows with Fr (10 mm per 0.1 of Fr) and with the pipe
+    rows = [row(config=c, rpm=rpm, beta=1.0, surface_s=-1e-3, surface_bow=2e-3,
+                surface_residual=1e-3 * (2 + 100 * ps.froude(rpm) + 10 / ps.CONFIGS[c] + rng.normal(0, 0.05)))
+            for c in ("C1", "C2", "C3") for rpm in (10.0, 30.0, 40.0)]
     rows.append(row(config="C2", rpm=20.0, beta=1.0))  # analysed before the surface was read: left out
     study = study_of(rows, tmp_path)
     fr, pipe = verdict(study, "curvy_fr"), verdict(study, "curvy_pipe")
     assert fr.verdict == "holds" and fr.measured.startswith("rises: slope 100 ") and "(9 of 10)" in fr.test
-    assert "C1 beta 1: Fr 0.0224 " in fr.measured
+    assert "C1 beta 1: Fr 0.0224 " in fr.measured and "(-1.0, +2.0)" in fr.measured
     assert pipe.verdict == "holds" and "10 rpm beta 1: C3 " in pipe.measured
-    # a flat |S| does not hold; a record with no surface_s at all cannot tell
-    flat = [dict(r, surface_s=0.003 + rng.normal(0, 2e-4)) for r in rows[:-1]]
+    # a flat rms does not hold; a record with no surface columns at all cannot tell
+    flat = [dict(r, surface_residual=0.003 + rng.normal(0, 2e-4)) for r in rows[:-1]]
     assert verdict(study_of(flat, tmp_path), "curvy_fr").verdict == "does not hold"
-    none = [{k: v for k, v in r.items() if k != "surface_s"} for r in rows]
+    none = [{k: v for k, v in r.items() if not k.startswith("surface_")} for r in rows]
     assert verdict(study_of(none, tmp_path), "curvy_pipe").verdict.startswith("cannot tell")
