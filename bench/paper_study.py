@@ -55,6 +55,7 @@ import pandas as pd
 
 from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, LayerOptions, layer_of_map
 from drumlig.analyse.regime import RegimeOptions, classify
+from drumlig.analyse.surface import shape_of_repose
 from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
 from drumlig.render.fidelity import get_fidelity
@@ -269,7 +270,8 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
 
 LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
-                 "base_fraction", "zero_depth_near", "reach_near"]
+                 "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
+                 "surface_bow_far", "surface_columns_far"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -290,7 +292,21 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
     if layer is None or near is None:
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
-            "zero_depth_near": near.zero_depth, "reach_near": near.reach}
+            "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd)}
+
+
+def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float) -> dict[str, float]:
+    """The free surface's shape (:mod:`drumlig.analyse.surface`) on the columns clear of the
+    paper's largest pipe (C0, Rp = 0.3 Rd) by the half cell the repose fit keeps from a pipe,
+    the same columns at every pipe, so that pipes compare (the rms, S and bow in m); NaN when
+    fewer than five such columns have a surface."""
+    xs = np.unique(section["x"].to_numpy(float))
+    half = 0.5 * float(np.min(np.diff(xs))) if xs.size > 1 else 0.0
+    shape = shape_of_repose(repose, rd / min(CONFIGS.values()) + half)
+    if shape is None:
+        return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far"), math.nan)
+    return {"surface_rms_far": shape.residual, "surface_s_far": shape.s, "surface_bow_far": shape.bow,
+            "surface_columns_far": shape.n_columns}
 
 
 #: The second, near-pipe reading of the reach: two normals that pass this far (in drum radii:
@@ -644,7 +660,8 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
     """
     if at_fidelity is not None:
         get_fidelity(at_fidelity)  # ConfigError naming the presets
-    done_higher = _higher_calls(higher, at_fidelity)
+    own = set(summary["fidelity"].dropna().astype(str)) if "fidelity" in summary else set()
+    done_higher = _higher_calls(higher, at_fidelity, own)
     tables, lines = [], []
     for (config, rpm, beta), grp in called_runs(summary).groupby(["config", "rpm", "beta"], sort=True):
         seeds = set(pd.to_numeric(grp["seed"], errors="coerce").dropna().astype(int))
@@ -652,12 +669,15 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
         label = f"{config} {rpm:g} rpm beta {beta:g}"
         if len(grp) >= 2:
             if grp["regime"].nunique() > 1 or unsure.all():
-                found = done_higher.get(_point_key(config, rpm, beta))
+                found, settled = done_higher.get(_point_key(config, rpm, beta), ("", False))
+                # at a named preset, a call there is done; for progress only a certain call settles the point
+                done = bool(found) and (at_fidelity is not None or settled)
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
                              f"{' (all uncertain)' if unsure.all() else ''}: "
-                             + (f"run at {found}" if found else "rerun at a higher fidelity"
-                                + (f" -> {at_fidelity}" if at_fidelity else "")))
-                if at_fidelity and not found:
+                             + (f"run at {found}" if found else "")
+                             + ("" if done else ("; still uncertain: " if found else "")
+                                + "rerun at a higher fidelity" + (f" -> {at_fidelity}" if at_fidelity else "")))
+                if at_fidelity and not done:
                     tables.append(_point_table(config, rpm, beta))
             continue
         if at_fidelity or not unsure.any() or seed in seeds:
@@ -670,17 +690,20 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
     return tables, lines
 
 
-def _higher_calls(higher: pd.DataFrame | None, fidelity: str | None) -> dict[tuple, str]:
-    """The points ``higher`` has a call for (at ``fidelity``, or at any with None), each with its
-    calls as text ("standard: BF (uncertain)")."""
+def _higher_calls(higher: pd.DataFrame | None, fidelity: str | None,
+                  own: set[str] = frozenset()) -> dict[tuple, tuple[str, bool]]:
+    """The points ``higher`` has a call for (at ``fidelity``, or at any but the campaign's own
+    fidelities ``own`` with None), each with its calls as text ("standard: BF (uncertain)") and
+    whether one of them is certain."""
     if higher is None or higher.empty:
         return {}
-    found: dict[tuple, list[str]] = {}
+    found: dict[tuple, list] = {}
     for r in called_runs(higher).itertuples():
-        if fidelity is None or str(r.fidelity) == fidelity:
+        fid = str(r.fidelity)
+        if (fidelity is None and fid not in own) or fid == fidelity:
             found.setdefault(_point_key(r.config, r.rpm, r.beta), []).append(
-                f"{r.fidelity}: {r.regime}{'' if r.certain else ' (uncertain)'}")
-    return {k: "; ".join(v) for k, v in found.items()}
+                (f"{fid}: {r.regime}{'' if r.certain else ' (uncertain)'}", bool(r.certain)))
+    return {k: ("; ".join(t for t, _ in v), any(c for _, c in v)) for k, v in found.items()}
 
 
 # ----------------------------------------------------------------------------------- per point
@@ -882,41 +905,44 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
-def _surface_claims(called: pd.DataFrame, n_runs: int) -> list[Claim]:
-    """The two claims on the free surface's curving (:mod:`drumlig.analyse.surface`): that it
-    grows with Fr, and that with a bigger pipe it is there at a lower Fr (larger at equal Fr).
+def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
+    """The two claims on the free surface's curving (:func:`surface_far`): that it grows with Fr,
+    and that with a bigger pipe it is there at a lower Fr, i.e. larger at equal Fr and beta.
 
     The paper judges "curvy" by eye and counts the pipe's own deflection of the flow in it, so the
     measure is the whole departure from a straight surface, the rms of the surface heights about
-    the repose fit's line (``surface_residual``, mm); the S (odd, the drum's cascading bend) and
-    the bow (even, where a pipe on the axis bends the surface) are listed beside it."""
+    their line (``surface_rms_far``, mm), on the columns clear of the largest pipe, the same for
+    every pipe; the S (odd about the axis, the drum's cascading bend) and the bow (even, where a
+    pipe on the axis bends the surface) are listed beside it. Certain calls only."""
     texts = {"curvy_fr": "the surface of the flow becomes curvy as Fr rises (visible in MU)",
              "curvy_pipe": "with bigger pipes the curved surface appears at a lower Fr"}
-    cols = ("surface_residual", "surface_s", "surface_bow")
-    mm = {c: 1e3 * pd.to_numeric(called[c], errors="coerce") if c in called else pd.Series(np.nan, index=called.index)
-          for c in cols}
-    sub = called.assign(curve_mm=mm["surface_residual"], s_mm=mm["surface_s"], bow_mm=mm["surface_bow"])
-    sub = sub.dropna(subset=["curve_mm"])
-    if sub.empty:
-        why = "the record's runs were analysed before drumlig read the surface's shape (surface_*)"
-        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_residual"),
-                      "needs surface_residual, which drumlig analyse writes") for k, t in texts.items()]
-    pts = (sub.groupby(["config", "rpm", "beta"], as_index=False)
+    have = layers is not None and "surface_rms_far" in layers and layers["surface_rms_far"].notna().any()
+    if not have:
+        why = ("the record has no surface_rms_far: collect reads it from a run folder's analysis (analyse and "
+               "collect the runs again while their folders exist)")
+        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_rms_far"),
+                      "needs surface_rms_far (collect)") for k, t in texts.items()]
+    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["surface_rms_far"])
+    sel = sel.assign(curve_mm=1e3 * sel["surface_rms_far"], s_mm=1e3 * sel["surface_s_far"],
+                     bow_mm=1e3 * sel["surface_bow_far"])
+    pts = (sel.groupby(["config", "rpm", "beta"], as_index=False)
            .agg(froude=("froude", "mean"), ratio=("ratio", "mean"), curve_mm=("curve_mm", "mean"),
                 s_mm=("s_mm", "mean"), bow_mm=("bow_mm", "mean"), n_seeds=("run", "size")))
     pts["pipe"] = 1.0 / pts["ratio"].astype(float)
-    extra = ("; the curving is the rms distance (mm) of the free surface's heights from the repose fit's line, in "
-             "its columns (|x| < 0.6 Rd, clear of the pipe; drumlig.analyse.surface); listed as rms (S, bow), the "
-             "Legendre P3 and P2 parts; at the runs analysed since drumlig reads it "
-             f"({len(sub)} of {n_runs})")
+    extra = ("; the curving is the rms distance (mm) of the free surface's heights from their straight line, on "
+             "the repose fit's columns at 0.3 Rd < |x| < 0.6 Rd (clear of the largest pipe, the same at every pipe; "
+             "drumlig.analyse.surface); listed as rms [S, bow], the cubic's Legendre P3 and P2 coefficients (mm); "
+             f"certain calls of every regime pooled (the paper sees it best in MU); {len(sel)} of {n_runs} runs "
+             "have it (the runs collected since collect reads it)")
     out = []
     for key, x, by, xname in (("curvy_fr", "froude", ["config", "beta"], "Fr"),
                               ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd")):
-        c = _trend_claim(key, "3.1", texts[key], "Fig. 2, Appendix A", pts, x, "curve_mm", by, "rises", xname, extra,
-                         unit=" mm")
+        c = _trend_claim(key, "3.1", texts[key], "Fig. 2, Appendix A", pts, x, "curve_mm", by, "rises", xname,
+                         extra + ("; at equal speed and beta, larger with the bigger pipe" if key == "curvy_pipe" else ""),
+                         unit=f" mm per unit {xname}")
         listed = "; ".join(
             f"{' '.join(_series_label(k, v) for k, v in zip(by, vals))}: "
-            + ", ".join(f"{_x_label(x, r)} {r.curve_mm:.1f} ({r.s_mm:+.1f}, {r.bow_mm:+.1f})"
+            + ", ".join(f"{_x_label(x, r)} {r.curve_mm:.1f} [{r.s_mm:+.1f}, {r.bow_mm:+.1f}]"
                         for r in g.sort_values(x).itertuples())
             for vals, g in pts.groupby(by, sort=True) if g[x].nunique() >= 3)
         out.append(replace(c, measured=c.measured + (f" (mm: {listed})" if listed else "")))
@@ -1155,7 +1181,7 @@ def claims(study: Study) -> list[Claim]:
                          "holds" if diff > SIGMAS * se else "does not hold", test))
 
     # 3.1: the surface's S, then what the ring fields do not measure (the drum's bulk): said, not guessed
-    out += _surface_claims(study.called, n_runs)
+    out += _surface_claims(study.layers, n_runs)
     for key, text in (("layer_fr", "the flowing layers widen with Fr"),
                       ("central_beta", "the central zone shrinks as beta drops while the moving band at the "
                        "drum's edge widens")):

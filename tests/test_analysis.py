@@ -482,10 +482,11 @@ def test_the_surface_shape_is_read_off_the_repose_fit(real, capsys):
     _echo_run(base)
     assert "free surface" not in capsys.readouterr().out
     x = np.linspace(-0.12, 0.12, 25)
-    y = 0.6 * x + 0.01 - 0.004 * (5 * (x / 0.12) ** 3 - 3 * (x / 0.12)) / 2  # an S of -4 mm (P3)
+    u = x / 0.12
+    y = 0.6 * x + 0.01 - 0.004 * (5 * u**3 - 3 * u) / 2 + 0.002 * (3 * u**2 - 1) / 2  # S -4 mm (P3), bow 2 mm (P2)
     known = dataclasses.replace(base, repose={"angle": 31.0, "x": list(x), "y_surface": list(y)})
     row = known.summary()
-    assert row["surface_s"] == pytest.approx(-0.004) and abs(row["surface_bow"]) < 1e-12
+    assert row["surface_s"] == pytest.approx(-0.004) and row["surface_bow"] == pytest.approx(0.002)
     assert row["surface_residual"] == pytest.approx(known.surface.residual) and row["surface_residual"] > 0.001
     _echo_run(known)
-    assert "free surface: S -4.0 mm, bow +0.0 mm" in capsys.readouterr().out
+    assert "free surface: S -4.0 mm, bow +2.0 mm" in capsys.readouterr().out

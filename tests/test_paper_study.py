@@ -66,7 +66,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     assert verdict(s, "z2_moving").verdict == "holds"
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
-    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no surface_residual)"
+    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no surface_rms_far)"
     assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; not measured)"
 
 
@@ -279,9 +279,16 @@ def test_rerun_at_fidelity_skips_the_points_the_higher_record_has():
     # a call at another preset is not the one asked for: the point is listed for this one
     tables, _ = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="paper", higher=higher)
     assert sorted(t["fill"]["beta"] for t in tables) == [1.0, 2.0]
-    # without a preset (progress), any higher-fidelity call counts
+    # without a preset (progress), a higher-fidelity call settles a point only when it is certain
     _, lines = ps.rerun_selection(pd.DataFrame(rows), higher=higher)
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 2
+    assert any(l.endswith("run at standard: BF (uncertain); still uncertain: rerun at a higher fidelity") for l in lines)
+    _, lines = ps.rerun_selection(pd.DataFrame(rows), higher=higher.assign(uncertain=False))
     assert sum("rerun at a higher fidelity" in l for l in lines) == 1
+    # the campaign's own fidelity in the higher record is not a higher fidelity
+    _, lines = ps.rerun_selection(pd.DataFrame(rows).assign(fidelity="fast"),
+                                  higher=higher.assign(uncertain=False, fidelity="fast"))
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 2
 
 
 def test_rerun_at_fidelity_cli_writes_the_grid_and_refuses_unknown_presets(tmp_path, capsys):
@@ -773,20 +780,48 @@ def test_nothing_finished_yet_is_said_not_crashed_on(tmp_path, monkeypatch):
     assert "Stage 1: 0 of 112" in ps.progress(s)
 
 
-def test_the_surface_claims_read_the_surface_s_departure_from_its_line(tmp_path):
+def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     rng = np.random.default_rng(5)
+    rows = [row(config=c, rpm=rpm, beta=1.0) for c in ("C1", "C2", "C3") for rpm in (10.0, 30.0, 40.0)]
+    rows += [row(config="C2", rpm=20.0, beta=1.0), row(config="C1", rpm=20.0, beta=1.0, uncertain=True)]
+
+    def study(rms):
+        """The record with the far-span rms (m) rms(row) for every run but C2 20 rpm (collected before)."""
+        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, "surface_rms_far": rms(r), "surface_s_far": -1e-3,
+                   "surface_bow_far": 2e-3}
+                  for r in rows if not (r["config"] == "C2" and r["rpm"] == 20.0)]
+        pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
+        return study_of(rows, tmp_path)
+
     # the rms grows with Fr (10 mm per 0.1 of Fr) and with the pipe
-    rows = [row(config=c, rpm=rpm, beta=1.0, surface_s=-1e-3, surface_bow=2e-3,
-                surface_residual=1e-3 * (2 + 100 * ps.froude(rpm) + 10 / ps.CONFIGS[c] + rng.normal(0, 0.05)))
-            for c in ("C1", "C2", "C3") for rpm in (10.0, 30.0, 40.0)]
-    rows.append(row(config="C2", rpm=20.0, beta=1.0))  # analysed before the surface was read: left out
-    study = study_of(rows, tmp_path)
-    fr, pipe = verdict(study, "curvy_fr"), verdict(study, "curvy_pipe")
-    assert fr.verdict == "holds" and fr.measured.startswith("rises: slope 100 ") and "(9 of 10)" in fr.test
-    assert "C1 beta 1: Fr 0.0224 " in fr.measured and "(-1.0, +2.0)" in fr.measured
-    assert pipe.verdict == "holds" and "10 rpm beta 1: C3 " in pipe.measured
-    # a flat rms does not hold; a record with no surface columns at all cannot tell
-    flat = [dict(r, surface_residual=0.003 + rng.normal(0, 2e-4)) for r in rows[:-1]]
-    assert verdict(study_of(flat, tmp_path), "curvy_fr").verdict == "does not hold"
-    none = [{k: v for k, v in r.items() if not k.startswith("surface_")} for r in rows]
-    assert verdict(study_of(none, tmp_path), "curvy_pipe").verdict.startswith("cannot tell")
+    s = study(lambda r: 1e-3 * (2 + 100 * r["froude"] + 10 / r["ratio"] + rng.normal(0, 0.05)))
+    fr, pipe = verdict(s, "curvy_fr"), verdict(s, "curvy_pipe")
+    assert fr.verdict == "holds" and fr.measured.startswith("rises: slope 100 ")
+    assert "mm per unit Fr" in fr.measured and "9 of 11 runs have it" in fr.test  # uncertain and uncollected out
+    assert "C1 beta 1: Fr 0.0224 " in fr.measured and "[-1.0, +2.0]" in fr.measured
+    assert pipe.verdict == "holds" and "10 rpm beta 1: C3 " in pipe.measured and "bigger pipe" in pipe.test
+    # the same with the pipe: flat in the pipe does not hold, rising with Fr still does
+    s = study(lambda r: 1e-3 * (2 + 100 * r["froude"] + rng.normal(0, 0.05)))
+    assert verdict(s, "curvy_pipe").verdict == "does not hold" and verdict(s, "curvy_fr").verdict == "holds"
+    # flat in Fr does not hold; a record without the column cannot tell
+    fr3 = np.array([ps.froude(rpm) for rpm in (10.0, 30.0, 40.0)])
+    zigzag = dict(zip((10.0, 30.0, 40.0), np.cross(np.ones(3), fr3 - fr3.mean())))  # orthogonal to a line in Fr
+    assert verdict(study(lambda r: 0.003 + 1e-3 * zigzag.get(r["rpm"], 0.0)), "curvy_fr").verdict == "does not hold"
+    (tmp_path / ps.LAYER_FILE).unlink()
+    assert verdict(study_of(rows, tmp_path), "curvy_pipe").verdict.startswith("cannot tell")
+
+
+def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():
+    rd, cell = 0.2, 0.008
+    centres = np.arange(-rd + cell / 2, rd, cell)
+    section = pd.DataFrame({"x": np.repeat(centres, 3), "y": np.tile([0.0, 0.01, 0.02], centres.size)})
+    rows = {}
+    for config, ratio in ps.CONFIGS.items():
+        # the repose fit's columns: |x| < 0.6 Rd, outside the pipe's shadow (Rp + half a cell)
+        x = centres[(np.abs(centres) < 0.6 * rd) & (np.abs(centres) >= rd / ratio + cell / 2)]
+        y = 0.6 * x + 0.004 * np.exp(-(x / (rd / ratio)) ** 2)  # the pipe bends the surface near it
+        rows[config] = ps.surface_far(section, {"angle": 31.0, "x": list(x), "y_surface": list(y)}, rd)
+    assert len({r["surface_columns_far"] for r in rows.values()}) == 1  # one set of columns
+    assert rows["C0"]["surface_columns_far"] == int(np.sum((np.abs(centres) < 0.12) & (np.abs(centres) > 0.064)))
+    assert rows["C0"]["surface_rms_far"] > rows["C3"]["surface_rms_far"] > 0  # the bigger pipe reaches further
+    assert math.isnan(ps.surface_far(section, {"angle": None}, rd)["surface_rms_far"])

@@ -30,17 +30,33 @@ def test_the_bow_and_the_s_are_the_p2_and_p3_coefficients(bow, s):
     assert shape.residual > 0.2 * max(abs(bow), abs(s))
 
 
-def test_an_s_steeper_in_the_middle_is_negative():
-    y = 0.1 * np.tanh(X / 0.05)  # steep in the middle, flat at both ends
-    shape = surface_shape(X, y)
-    assert shape.s < 0 and abs(shape.bow) < 1e-12  # odd: no bow
+def test_the_signs_of_the_s_and_the_bow():
+    # steep in the middle, flat at both ends, rising towards +x: negative S, no bow (odd)
+    shape = surface_shape(X, 0.1 * np.tanh(X / 0.05))
+    assert shape.s < -0.005 and abs(shape.bow) < 1e-12
+    # flatter in the middle than at the ends: positive S
+    assert surface_shape(X, 0.5 * X + 300 * X**3).s > 0.005
+    # the S's sign is tied to +x: the same S on a surface falling towards +x reads positive
+    assert surface_shape(X, -0.1 * np.tanh(X / 0.05)).s > 0.005
+    # a hollow surface (ends above the middle) has a positive bow, a bulging one a negative
+    assert surface_shape(X, 0.6 * X + 2.0 * X**2).bow > 0.005
+    assert surface_shape(X, 0.6 * X - 2.0 * X**2).bow < -0.005
 
 
-def test_the_span_is_the_columns_own_not_the_origin():
-    # a span off the axis: its middle is where P2 is symmetric about
-    x = np.linspace(0.02, 0.1, 11)
-    u = (x - 0.06) / 0.04
-    assert surface_shape(x, legendre.legval(u, [0, 0, 0.003])).bow == pytest.approx(0.003)
+def test_the_polynomials_are_centred_on_the_axis():
+    # columns missing at the lower end: the argument is still x / max|x|, and a cubic is recovered whole
+    x = X[X > -0.06]
+    y = 0.5 * x + legendre.legval(x / 0.116, [0.01, 0.0, 0.003, -0.002])
+    shape = surface_shape(x, y)
+    assert shape.half_span == pytest.approx(0.116)
+    assert shape.bow == pytest.approx(0.003, abs=1e-12) and shape.s == pytest.approx(-0.002, abs=1e-12)
+
+
+def test_columns_near_the_axis_can_be_left_out():
+    y = 0.5 * X + 0.004 * np.exp(-(X / 0.03) ** 2)  # a bump over the pipe
+    near, far = surface_shape(X, y), surface_shape(X, y, min_abs_x=0.06)
+    assert far.n_columns == int(np.sum(np.abs(X) >= 0.06)) < near.n_columns
+    assert far.residual < near.residual
 
 
 def test_too_few_columns_or_no_fit():
@@ -52,6 +68,9 @@ def test_too_few_columns_or_no_fit():
     y[:-4] = np.nan
     with pytest.raises(ConfigError, match="got 4"):
         surface_shape(X, y)
+    with pytest.raises(ConfigError, match="more than one x"):
+        surface_shape(np.full(6, 0.05), np.arange(6.0))
     assert shape_of_repose({"angle": None, "error": "only 2 columns"}) is None
+    assert shape_of_repose({"angle": 30.0, "slope": 0.6, "intercept": 0.0}) is None
     assert shape_of_repose({"angle": 30.0, "x": list(X[:3]), "y_surface": list(X[:3])}) is None
     assert shape_of_repose({"angle": 30.0, "x": list(X), "y_surface": list(0.5 * X)}).n_columns == X.size

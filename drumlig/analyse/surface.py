@@ -3,14 +3,16 @@
 A rolling bed has a nearly flat surface; as the Froude number rises the surface bends (the S of
 the cascading regime in the rotary-drum literature) before the bed cataracts. The surface heights
 the angle-of-repose fit places in each column of the section map (``repose.json``'s ``x`` and
-``y_surface``, :meth:`drumlig.analyse.fields.section.SectionField.angle_of_repose`) are expanded
-in Legendre polynomials over the span they cover: the second coefficient is a bow (symmetric about
-the span's middle) and the third an S (antisymmetric). Over an unbroken span both are orthogonal
-to the straight line, so they measure the bending apart from the angle of repose.
+``y_surface``, :meth:`drumlig.analyse.fields.section.SectionField.angle_of_repose`) are fitted
+with a cubic in Legendre polynomials of ``x / max|x|``, centred on the drum's axis, where the
+pipe is: the second coefficient is a bow (even about the axis) and the third an S (odd). A pipe
+near the surface raises or hollows it around the axis, which is even and goes to the bow; the S
+is the drum's own bending of the flow.
 
-The fit skips the columns in the pipe's shadow. A pipe near the surface raises or hollows it
-around the axis, in the middle of the span; that shows mostly in the bow, an even shape, while
-the S, odd about the middle, is the drum's own bending of the flow.
+The four terms are fitted together. On the columns the fit keeps (it skips the pipe's shadow,
+and a column may be missing at one end) the Legendre polynomials are not orthogonal, so the bow
+and the S are the least-squares cubic's coefficients, not projections: part of a pure S goes to
+the straight line, and an uneven set of columns mixes the even and odd parts a little.
 """
 
 from __future__ import annotations
@@ -35,16 +37,17 @@ class SurfaceShape:
     Attributes
     ----------
     bow : float
-        Legendre P2 coefficient (m): positive when the span's ends lie above the line through
+        Legendre P2 coefficient (m): positive when the surface's ends lie above the line through
         its middle (a hollow surface), negative for a bulging one.
     s : float
-        Legendre P3 coefficient (m): the S. Negative when the surface is steeper in its middle
-        than at its ends, positive when it is flatter; P3 is 1 at the upper end (+x), -1 at
-        the lower.
+        Legendre P3 coefficient (m), P3 being 1 at the +x end and -1 at the -x end. For a surface
+        rising towards +x, as drumlig's drum (turning counter-clockwise) lifts it, negative when
+        the surface is steeper in its middle than at its ends, positive when it is flatter.
     residual : float
-        Rms distance (m, along y) of the surface heights from the straight line.
+        Rms distance (m, along y) of the surface heights from their straight least-squares line.
     half_span : float
-        Half the x range the columns cover (m).
+        The largest ``|x|`` of the columns fitted (m; column centres): the scale of the
+        polynomials' argument.
     n_columns : int
         Columns fitted.
     """
@@ -59,41 +62,45 @@ class SurfaceShape:
         return asdict(self)
 
 
-def surface_shape(x: np.ndarray, y_surface: np.ndarray) -> SurfaceShape:
-    """The bow and the S of a free surface.
+def surface_shape(x: np.ndarray, y_surface: np.ndarray, min_abs_x: float = 0.0) -> SurfaceShape:
+    """The bow and the S of a free surface, and its rms about a straight line.
 
     Parameters
     ----------
     x, y_surface : ndarray, shape (n,)
         Column centres and surface heights (m), as the repose fit records them.
+    min_abs_x : float
+        Columns with ``|x| < min_abs_x`` (m) are left out, so that surfaces around pipes of
+        different sizes can be compared on the same columns.
 
     Raises
     ------
     ConfigError
-        With fewer than :data:`MIN_COLUMNS` finite columns, or arrays of different shapes.
+        With fewer than :data:`MIN_COLUMNS` finite columns kept, all at one ``x``, or arrays of
+        different shapes.
     """
     x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y_surface, dtype=float).ravel()
     if x.shape != y.shape:
         raise ConfigError(f"x and y_surface differ in length ({x.size} and {y.size})")
-    keep = np.isfinite(x) & np.isfinite(y)
+    keep = np.isfinite(x) & np.isfinite(y) & (np.abs(x) >= min_abs_x)
     x, y = x[keep], y[keep]
     if x.size < MIN_COLUMNS:
         raise ConfigError(f"a surface shape needs at least {MIN_COLUMNS} columns, got {x.size}")
-    mid, half = 0.5 * (x.max() + x.min()), 0.5 * (x.max() - x.min())
-    u = (x - mid) / half
-    c = legendre.legfit(u, y, 3)
+    half = float(np.max(np.abs(x)))
+    if half <= 0 or np.ptp(x) <= 0:
+        raise ConfigError(f"a surface shape needs columns at more than one x, got all at x = {x[0]!r}")
+    c = legendre.legfit(x / half, y, 3)
     slope, intercept = np.polyfit(x, y, 1)
     residual = math.sqrt(float(np.mean((y - (slope * x + intercept)) ** 2)))
-    return SurfaceShape(bow=float(c[2]), s=float(c[3]), residual=residual, half_span=float(half),
-                        n_columns=int(x.size))
+    return SurfaceShape(bow=float(c[2]), s=float(c[3]), residual=residual, half_span=half, n_columns=int(x.size))
 
 
-def shape_of_repose(repose: dict) -> SurfaceShape | None:
+def shape_of_repose(repose: dict, min_abs_x: float = 0.0) -> SurfaceShape | None:
     """:func:`surface_shape` of the columns ``repose.json`` holds; None without a fit or with too
     few columns."""
     if not repose or repose.get("angle") is None or "x" not in repose or "y_surface" not in repose:
         return None
     try:
-        return surface_shape(np.asarray(repose["x"]), np.asarray(repose["y_surface"]))
+        return surface_shape(np.asarray(repose["x"]), np.asarray(repose["y_surface"]), min_abs_x)
     except ConfigError:
         return None
