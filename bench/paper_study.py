@@ -1033,6 +1033,9 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
            "  rows collected before it was kept).",
            "- *flowing layer*: where the velocity relative to the drum's rigid rotation has fallen to "
            f"{BASE_FRACTION:g} of its peak.",
+           "- *surface rms [S, bow]*: the free surface's heights about their straight line on the columns at",
+           "  0.3 Rd < |x| < 0.6 Rd (the same at every pipe), and the S and the bow of a cubic fitted to them",
+           "  (`drumlig.analyse.surface`; blank for rows collected before it was kept).",
            "",
            "The maps average the analysed revolutions of one run (2 at `fast`). The figure (`flowing_layer.png`,",
            "`.pdf`, written beside this page) sets the two depths against each other, read far from the pipe",
@@ -1044,23 +1047,26 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
             out += [f"## {name}", "", "No section map in this record.", ""]
             continue
         df = df.sort_values(["config", "rpm", "beta", "run"])
-        df = df if "reach_near" in df else df.assign(reach_near=np.nan)
+        for col in ("reach_near", "surface_rms_far", "surface_s_far", "surface_bow_far"):
+            df = df if col in df else df.assign(**{col: np.nan})
         out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | h | pipe bottom | "
-                "zero-velocity depth (range) | reach | reach at the pipe | flowing layer (range) |",
-                "|---|---|---|---|---|---|---|---|---|---|"]
+                "zero-velocity depth (range) | reach | reach at the pipe | flowing layer (range) | surface rms [S, bow] |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in df.itertuples():
             unsure = "" if r.uncertain is False else " (uncertain)"
             near = f"{r.reach_near:.2f}" if pd.notna(r.reach_near) else "-"
+            shape = (f"{r.surface_rms_far * mm:.1f} [{r.surface_s_far * mm:+.1f}, {r.surface_bow_far * mm:+.1f}]"
+                     if pd.notna(r.surface_rms_far) else "-")
             out.append(f"| {r.run} | {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.regime}{unsure} ({r.under_share:.3f}) | "
                        f"{r.angle:.1f} | {r.surface_height * mm:.0f} | {r.pipe_bottom_depth * mm:.0f} | "
                        f"{r.zero_depth * mm:.0f} ({r.zero_depth_min * mm:.0f}-{r.zero_depth_max * mm:.0f}) | "
                        f"{r.reach:.2f} | {near} | {r.layer_depth * mm:.0f} ({r.layer_depth_min * mm:.0f}-"
-                       f"{r.layer_depth_max * mm:.0f}) |")
+                       f"{r.layer_depth_max * mm:.0f}) | {shape} |")
         n_runs = len(study.called)
         out += ["", f"{len(df)} of the record's {n_runs} called runs have a section map"
                 + (" (the others were collected before `collect` kept one, from folders since gone)."
                    if len(df) < n_runs else "."), ""]
-        for c in _layer_claims(df):
+        for c in _layer_claims(df) + _surface_claims(df, n_runs):
             if not c.verdict.startswith("cannot tell"):
                 out += [f"- **{c.text}**: {c.verdict}. {c.measured}."]
         sel, bad, ranges = reach_agreement(df, "reach_near")
