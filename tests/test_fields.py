@@ -368,6 +368,26 @@ def test_angle_of_repose_of_planar_tilted_bed(angle, solid):
     assert np.all(np.abs(fit.x) < 0.6 * 0.2)
 
 
+def test_angle_of_repose_leaves_out_the_columns_where_the_bed_reaches_the_wall():
+    rng = np.random.default_rng(8)
+    # a bed filled far above the axis: on the lifted side it rises against the wall from x ~ 0.06 m
+    sec = SectionField(0.2, 0.012, (0.0, 0.02))
+    sec.prepare()
+    for _ in range(3):
+        p = _tilted_bed(30.0, rng, y0=0.14)
+        sec.accumulate(None, p, np.zeros_like(p), 0.002)
+    sec.conclude()
+    fit = sec.angle_of_repose(pipe_radius=0.03)
+    assert fit.angle == pytest.approx(30.0, abs=1.0) and fit.wall_columns >= 3
+    assert np.all(np.sqrt(0.2**2 - fit.x**2) - fit.y_surface >= 0.012)
+    # read through the wall, the line flattens: the bias the clearance removes
+    through = sec.angle_of_repose(pipe_radius=0.03, wall_clearance=0.0)
+    assert through.wall_columns == 0 and through.n_columns == fit.n_columns + fit.wall_columns
+    assert through.angle < fit.angle - 4.0 and through.residual > 10 * fit.residual
+    with pytest.raises(ConfigError, match="wall_clearance"):
+        sec.angle_of_repose(wall_clearance=-1.0)
+
+
 def test_section_solid_fraction_column_method_conserves_volume():
     rng = np.random.default_rng(3)
     p = _tilted_bed(0.0, rng)

@@ -28,6 +28,9 @@ def _opt_positive(value: Any, name: str, unit: str = "m") -> None:
 PACKING_EVERY = 1
 #: Mean centres per cell and frame below which the section map leaves a cell out.
 SECTION_MIN_COUNT = 0.25
+#: Default of :attr:`AnalysisOptions.repose_wall_clearance`, in section cells: a cut cell at the
+#: wall holds less solid, so a surface the wall bounds is found within one cell of it.
+REPOSE_WALL_CLEARANCE = 1.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,10 @@ class AnalysisOptions:
         Cell edge of the cross-section map, m (None: one mean diameter).
     section_solid : {"column", "voxel"}
         How the section map counts solid (see :mod:`drumlig.analyse.fields.section`).
+    repose_wall_clearance : float
+        The free surface of the angle-of-repose fit is not read in a column where it lies less
+        than this many section cells below the drum's wall (the bed resting against the wall;
+        :meth:`~drumlig.analyse.fields.section.SectionField.angle_of_repose`).
     regime : RegimeOptions
         Regime thresholds; its ``zones`` (:class:`~drumlig.analyse.regime.ZoneOptions`) define the zones.
     allow_gaps : bool
@@ -90,6 +97,7 @@ class AnalysisOptions:
     end_band: float = 0.0
     section_cell: float | None = None
     section_solid: str = "column"
+    repose_wall_clearance: float = REPOSE_WALL_CLEARANCE
     regime: RegimeOptions = field(default_factory=RegimeOptions)
     allow_gaps: bool = False
     skip_bad_frames: bool = False
@@ -117,6 +125,9 @@ class AnalysisOptions:
         e = self.end_band
         if isinstance(e, bool) or not isinstance(e, (int, float)) or not (math.isfinite(e) and e >= 0):
             raise ConfigError(f"end_band must be a length >= 0 in m, got {e!r}")
+        w = self.repose_wall_clearance
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not (math.isfinite(w) and w >= 0):
+            raise ConfigError(f"repose_wall_clearance must be a number of section cells >= 0, got {w!r}")
         if self.section_solid not in ("column", "voxel"):
             raise ConfigError(f"section_solid must be 'column' or 'voxel', got {self.section_solid!r}")
         for name in ("allow_gaps", "skip_bad_frames"):
@@ -185,6 +196,7 @@ class AnalysisOptions:
             "z_range": [zr[0], zr[1]],
             "section_cell": float(self.section_cell if self.section_cell is not None else 2 * r_mean),
             "section_solid": self.section_solid,
+            "repose_wall_clearance": float(self.repose_wall_clearance),
             "regime": self.regime.as_dict(),
             "renewal": self.renewal.resolve(float(record.inputs["particles"]["material"]["density"]),
                                             record.scene.heat),

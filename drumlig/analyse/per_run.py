@@ -572,7 +572,7 @@ def _compute(record: RunRecord, opts: AnalysisOptions, resolved: dict[str, Any],
     profile, per_rev = ring.average.profile, ring.average.per_revolution
     zones = zone_metrics(profile, opts.zones)
     call, error = _call_regime(profile, per_rev, opts.regime)
-    repose = _repose(section.field, float(record.derived.pipe_radius))
+    repose = _repose(section.field, float(record.derived.pipe_radius), float(resolved["repose_wall_clearance"]))
     last = read_checked(plan, plan.last_full, columns, skip_bad=skip_bad) if plan.last_full is not None else None
     timings = {"ring": t1 - t0, "ring_reading": read_ring, "section": t2 - t1, "section_reading": read_full}
     fields = {"ring": ring.average.params, "section": section.field.params}
@@ -608,15 +608,16 @@ def _call_regime(
         return None, str(exc)
 
 
-def _repose(section: SectionField, pipe_radius: float) -> dict[str, Any]:
+def _repose(section: SectionField, pipe_radius: float, wall_clearance: float) -> dict[str, Any]:
     try:
-        fit = section.angle_of_repose(pipe_radius)
+        fit = section.angle_of_repose(pipe_radius, wall_clearance=wall_clearance)
     except AnalysisError as exc:
-        return {"angle": None, "error": str(exc)}
+        return {"angle": None, "error": str(exc), "wall_clearance": wall_clearance}
     return {
         "angle": fit.angle, "residual": fit.residual, "slope": fit.slope, "intercept": fit.intercept,
         "bulk": fit.bulk, "threshold": fit.threshold, "x": fit.x, "y_surface": fit.y_surface,
-        "n_columns": fit.n_columns, "units": "angle deg (rises towards +x), lengths m",
+        "n_columns": fit.n_columns, "wall_columns": fit.wall_columns, "wall_clearance": wall_clearance,
+        "units": "angle deg (rises towards +x), lengths m, wall_clearance section cells",
     }
 
 

@@ -64,7 +64,8 @@ class ReposeFit:
     ``angle`` (degrees) is ``atan(slope)``: positive when the surface rises towards +x (the lifted
     side). ``residual`` is the rms distance (m, along y) of the surface points from the line.
     ``x``/``y_surface`` are the points fitted; ``bulk`` the bulk solid fraction and ``threshold``
-    the solid fraction at which the surface was placed.
+    the solid fraction at which the surface was placed; ``wall_columns`` the columns left out
+    because the bed there reaches the drum's wall.
     """
 
     angle: float
@@ -75,6 +76,7 @@ class ReposeFit:
     y_surface: np.ndarray
     bulk: float
     threshold: float
+    wall_columns: int = 0
 
     @property
     def n_columns(self) -> int:
@@ -332,6 +334,7 @@ class SectionField(Accumulator):
         x_fraction: float = 0.6,
         bulk: float | None = None,
         min_columns: int = 3,
+        wall_clearance: float = 1.0,
     ) -> ReposeFit:
         """Dynamic angle of repose of the free surface from the averaged solid-fraction map.
 
@@ -345,7 +348,11 @@ class SectionField(Accumulator):
         ``bulk`` defaults to the 75th percentile of the solid fraction of the cells that lie wholly
         inside the drum (and wholly outside the pipe, given ``pipe_radius``) and hold solid.
         Columns whose topmost dense cell is the top row of the grid, or with no dense cell, are
-        skipped. Raises AnalysisError if fewer than ``min_columns`` columns remain.
+        skipped, and so are columns whose surface lies less than ``wall_clearance`` cells below
+        the drum's wall, ``sqrt(Rd^2 - x^2)``: in a drum filled far above its axis the bed rises
+        against the wall on the lifted side, and that boundary is the wall, not a free surface
+        (a fit through it flattens the angle). Raises AnalysisError if fewer than
+        ``min_columns`` columns remain.
         """
         sf = self.solid_fraction
         if not 0 < threshold < 1:
@@ -372,7 +379,9 @@ class SectionField(Accumulator):
         cols = np.abs(c) < x_fraction * self.drum_radius
         if rp is not None:
             cols &= np.abs(c) >= rp + half
-        xs, ys = [], []
+        if not (math.isfinite(wall_clearance) and wall_clearance >= 0):
+            raise ConfigError(f"wall_clearance must be a number of cells >= 0, got {wall_clearance!r}")
+        xs, ys, at_wall = [], [], 0
         for i in np.flatnonzero(cols):
             prof = sf[i]
             dense = np.flatnonzero(prof >= level)
@@ -382,7 +391,11 @@ class SectionField(Accumulator):
             if j + 1 >= self.n_cells:
                 continue
             s0, s1 = prof[j], prof[j + 1]
-            ys.append(c[j] + (s0 - level) / (s0 - s1) * self.cell_size)
+            y = c[j] + (s0 - level) / (s0 - s1) * self.cell_size
+            if math.sqrt(max(self.drum_radius**2 - c[i] ** 2, 0.0)) - y < wall_clearance * self.cell_size:
+                at_wall += 1
+                continue
+            ys.append(y)
             xs.append(c[i])
         xs, ys = np.asarray(xs), np.asarray(ys)
         if xs.size < max(2, int(min_columns)):
@@ -400,6 +413,7 @@ class SectionField(Accumulator):
             y_surface=ys,
             bulk=bulk,
             threshold=level,
+            wall_columns=at_wall,
         )
 
 
