@@ -383,6 +383,8 @@ def test_angle_of_repose_leaves_out_the_columns_where_the_bed_reaches_the_wall()
     # read through the wall, the line flattens: the bias the clearance removes
     through = sec.angle_of_repose(pipe_radius=0.03, wall_clearance=0.0)
     assert through.wall_columns == 0 and through.n_columns == fit.n_columns + fit.wall_columns
+    both = sorted(zip(np.r_[fit.x, fit.x_wall], np.r_[fit.y_surface, fit.y_wall]))
+    assert np.allclose(both, sorted(zip(through.x, through.y_surface)))  # the left-out heights are kept
     assert through.angle < fit.angle - 4.0 and through.residual > 10 * fit.residual
     with pytest.raises(ConfigError, match="wall_clearance"):
         sec.angle_of_repose(wall_clearance=-1.0)

@@ -825,3 +825,31 @@ def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():
     assert rows["C0"]["surface_columns_far"] == int(np.sum((np.abs(centres) < 0.12) & (np.abs(centres) > 0.064)))
     assert rows["C0"]["surface_rms_far"] > rows["C3"]["surface_rms_far"] > 0  # the bigger pipe reaches further
     assert math.isnan(ps.surface_far(section, {"angle": None}, rd)["surface_rms_far"])
+
+
+def test_repose_wall_bench_redoes_the_fit_through_the_wall(tmp_path):
+    from conftest import LAYER_OMEGA, section_map
+
+    spec = importlib.util.spec_from_file_location("repose_wall", ROOT / "bench" / "repose_wall.py")
+    rw = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rw)
+    run = tmp_path / "C2_fr0.089_b1.00"
+    (run / "analysis").mkdir(parents=True)
+    (run / "scene.toml").write_text(f"[inputs.geometry]\ndrum_radius = 0.2\nratio = 10.0\n[derived]\nomega = {LAYER_OMEGA}\n")
+    (run / "analysis" / "regime.json").write_text('{"regime": "BF"}')
+    section_map(1.0, 0.1, 0.07).to_csv(run / "analysis" / "section.csv", index=False)
+    x = np.linspace(-0.11, 0.07, 19)
+    xw = np.array([0.09, 0.10, 0.11])  # the bed against the wall: heights below the surface's line
+    repose = {"angle": 45.0, "slope": 1.0, "intercept": 0.1, "x": list(x), "y_surface": list(x + 0.1),
+              "x_wall": list(xw), "y_wall": list(np.sqrt(0.04 - xw**2) - 0.004)}
+    (run / "analysis" / "repose.json").write_text(__import__("json").dumps(repose))
+    row = rw.compare(run)
+    assert row["wall_columns"] == 3 and row["columns"] == 19 and row["regime"] == "BF"
+    assert row["angle_new"] == 45.0 and row["angle_old"] < 45.0  # the wall flattens the line
+    slope, _ = np.polyfit(np.r_[x, xw], np.r_[x + 0.1, repose["y_wall"]], 1)
+    assert row["angle_old"] == pytest.approx(math.degrees(math.atan(slope)))
+    assert math.isfinite(row["reach_new"]) and row["reach_new"] != pytest.approx(row["reach_old"])
+    # an analysis from before the wall record is not compared
+    (run / "analysis" / "repose.json").write_text(__import__("json").dumps({k: v for k, v in repose.items()
+                                                                             if k not in ("x_wall", "y_wall")}))
+    assert rw.compare(run) is None

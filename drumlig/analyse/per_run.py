@@ -617,6 +617,7 @@ def _repose(section: SectionField, pipe_radius: float, wall_clearance: float) ->
         "angle": fit.angle, "residual": fit.residual, "slope": fit.slope, "intercept": fit.intercept,
         "bulk": fit.bulk, "threshold": fit.threshold, "x": fit.x, "y_surface": fit.y_surface,
         "n_columns": fit.n_columns, "wall_columns": fit.wall_columns, "wall_clearance": wall_clearance,
+        "x_wall": fit.x_wall, "y_wall": fit.y_wall,
         "units": "angle deg (rises towards +x), lengths m, wall_clearance section cells",
     }
 

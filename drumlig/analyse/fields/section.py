@@ -34,7 +34,7 @@ particle was ever seen.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -64,8 +64,8 @@ class ReposeFit:
     ``angle`` (degrees) is ``atan(slope)``: positive when the surface rises towards +x (the lifted
     side). ``residual`` is the rms distance (m, along y) of the surface points from the line.
     ``x``/``y_surface`` are the points fitted; ``bulk`` the bulk solid fraction and ``threshold``
-    the solid fraction at which the surface was placed; ``wall_columns`` the columns left out
-    because the bed there reaches the drum's wall.
+    the solid fraction at which the surface was placed; ``x_wall``/``y_wall`` the columns left
+    out because the bed there reaches the drum's wall, and the heights found in them.
     """
 
     angle: float
@@ -76,7 +76,12 @@ class ReposeFit:
     y_surface: np.ndarray
     bulk: float
     threshold: float
-    wall_columns: int = 0
+    x_wall: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    y_wall: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def wall_columns(self) -> int:
+        return int(self.x_wall.size)
 
     @property
     def n_columns(self) -> int:
@@ -381,7 +386,7 @@ class SectionField(Accumulator):
             cols &= np.abs(c) >= rp + half
         if not (math.isfinite(wall_clearance) and wall_clearance >= 0):
             raise ConfigError(f"wall_clearance must be a number of cells >= 0, got {wall_clearance!r}")
-        xs, ys, at_wall = [], [], 0
+        xs, ys, x_wall, y_wall = [], [], [], []
         for i in np.flatnonzero(cols):
             prof = sf[i]
             dense = np.flatnonzero(prof >= level)
@@ -393,7 +398,8 @@ class SectionField(Accumulator):
             s0, s1 = prof[j], prof[j + 1]
             y = c[j] + (s0 - level) / (s0 - s1) * self.cell_size
             if math.sqrt(max(self.drum_radius**2 - c[i] ** 2, 0.0)) - y < wall_clearance * self.cell_size:
-                at_wall += 1
+                x_wall.append(c[i])
+                y_wall.append(y)
                 continue
             ys.append(y)
             xs.append(c[i])
@@ -413,7 +419,8 @@ class SectionField(Accumulator):
             y_surface=ys,
             bulk=bulk,
             threshold=level,
-            wall_columns=at_wall,
+            x_wall=np.asarray(x_wall),
+            y_wall=np.asarray(y_wall),
         )
 
 
