@@ -295,15 +295,24 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
             "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd)}
 
 
+#: The fewest far-span columns :func:`surface_far` needs on each side of the axis.
+FAR_SIDE_COLUMNS = 2
+
+
 def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float) -> dict[str, float]:
     """The free surface's shape (:mod:`drumlig.analyse.surface`) on the columns clear of the
     paper's largest pipe (C0, Rp = 0.3 Rd) by the half cell the repose fit keeps from a pipe,
     the same columns at every pipe, so that pipes compare (the rms, S and bow in m); NaN when
-    fewer than five such columns have a surface."""
+    fewer than five such columns have a surface, or fewer than :data:`FAR_SIDE_COLUMNS` on
+    either side of the axis (the others lie against the wall)."""
     xs = np.unique(section["x"].to_numpy(float))
     half = 0.5 * float(np.min(np.diff(xs))) if xs.size > 1 else 0.0
-    shape = shape_of_repose(repose, rd / min(CONFIGS.values()) + half)
-    if shape is None:
+    clear = rd / min(CONFIGS.values()) + half
+    shape = shape_of_repose(repose, clear)
+    x = np.asarray(repose.get("x", []) if repose else [], float)
+    # a cubic through one side of the axis alone is an extrapolation, not the surface's shape
+    sides = min(int(np.sum(x >= clear)), int(np.sum(x <= -clear)))
+    if shape is None or sides < FAR_SIDE_COLUMNS:
         return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far"), math.nan)
     return {"surface_rms_far": shape.residual, "surface_s_far": shape.s, "surface_bow_far": shape.bow,
             "surface_columns_far": shape.n_columns}

@@ -463,3 +463,18 @@ def test_packing_names_import_without_numpy():
     code = "import sys, drumlig.analyse.fields.packing; print('numpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_angle_of_repose_leaves_out_the_columns_a_thin_bed_only_covers():
+    rng = np.random.default_rng(9)
+    # a bed barely above the drum's bottom: on the lower side its surface runs into the lower wall
+    sec = SectionField(0.2, 0.012, (0.0, 0.02))
+    sec.prepare()
+    for _ in range(3):
+        p = _tilted_bed(30.0, rng, y0=-0.15, rp=0.0)
+        sec.accumulate(None, p, np.zeros_like(p), 0.002)
+    sec.conclude()
+    fit = sec.angle_of_repose(x_fraction=1.0)
+    assert fit.wall_columns >= 1 and np.all(fit.x_wall < 0)  # the lower end
+    assert np.all(fit.y_surface + np.sqrt(0.2**2 - fit.x**2) >= 0.012)
+    assert fit.angle == pytest.approx(30.0, abs=1.5)

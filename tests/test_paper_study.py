@@ -825,6 +825,10 @@ def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():
     assert rows["C0"]["surface_columns_far"] == int(np.sum((np.abs(centres) < 0.12) & (np.abs(centres) > 0.064)))
     assert rows["C0"]["surface_rms_far"] > rows["C3"]["surface_rms_far"] > 0  # the bigger pipe reaches further
     assert math.isnan(ps.surface_far(section, {"angle": None}, rd)["surface_rms_far"])
+    # the +x columns against the wall (a drum filled far above its axis): one side is no shape
+    x = centres[(centres > -0.12) & (centres < -0.064)]
+    one_side = ps.surface_far(section, {"angle": 50.0, "x": list(x), "y_surface": list(1.2 * x)}, rd)
+    assert math.isnan(one_side["surface_rms_far"]) and math.isnan(one_side["surface_s_far"])
 
 
 def test_repose_wall_bench_redoes_the_fit_through_the_wall(tmp_path):

@@ -353,11 +353,12 @@ class SectionField(Accumulator):
         ``bulk`` defaults to the 75th percentile of the solid fraction of the cells that lie wholly
         inside the drum (and wholly outside the pipe, given ``pipe_radius``) and hold solid.
         Columns whose topmost dense cell is the top row of the grid, or with no dense cell, are
-        skipped, and so are columns whose surface lies less than ``wall_clearance`` cells below
-        the drum's wall, ``sqrt(Rd^2 - x^2)``: in a drum filled far above its axis the bed rises
-        against the wall on the lifted side, and that boundary is the wall, not a free surface
-        (a fit through it flattens the angle). Raises AnalysisError if fewer than
-        ``min_columns`` columns remain.
+        skipped, and so are columns whose surface lies less than ``wall_clearance`` cells from
+        the drum's wall, ``|y| = sqrt(Rd^2 - x^2)``: in a drum filled far above its axis the bed
+        rises against the wall on the lifted side, and that boundary is the wall, not a free
+        surface (a fit through it flattens the angle); the same test at the lower wall drops a
+        column a thin bed only covers. Raises AnalysisError if fewer than ``min_columns``
+        columns remain.
         """
         sf = self.solid_fraction
         if not 0 < threshold < 1:
@@ -397,7 +398,8 @@ class SectionField(Accumulator):
                 continue
             s0, s1 = prof[j], prof[j + 1]
             y = c[j] + (s0 - level) / (s0 - s1) * self.cell_size
-            if math.sqrt(max(self.drum_radius**2 - c[i] ** 2, 0.0)) - y < wall_clearance * self.cell_size:
+            wall = math.sqrt(max(self.drum_radius**2 - c[i] ** 2, 0.0))
+            if min(wall - y, y + wall) < wall_clearance * self.cell_size:  # the upper wall, or the lower
                 x_wall.append(c[i])
                 y_wall.append(y)
                 continue
