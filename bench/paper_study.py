@@ -271,7 +271,7 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
 LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
                  "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
-                 "surface_bow_far", "surface_columns_far"]
+                 "surface_bow_far", "surface_columns_far", "surface_step_far"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -310,12 +310,26 @@ def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float) -> dic
     clear = rd / min(CONFIGS.values()) + half
     shape = shape_of_repose(repose, clear)
     x = np.asarray(repose.get("x", []) if repose else [], float)
+    y = np.asarray(repose.get("y_surface", []) if repose else [], float)
     # a cubic through one side of the axis alone is an extrapolation, not the surface's shape
     sides = min(int(np.sum(x >= clear)), int(np.sum(x <= -clear)))
     if shape is None or sides < FAR_SIDE_COLUMNS:
-        return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far"), math.nan)
+        return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far",
+                              "surface_step_far"), math.nan)
     return {"surface_rms_far": shape.residual, "surface_s_far": shape.s, "surface_bow_far": shape.bow,
-            "surface_columns_far": shape.n_columns}
+            "surface_columns_far": shape.n_columns, "surface_step_far": _largest_step(x, y, clear, 2 * half)}
+
+
+def _largest_step(x: np.ndarray, y: np.ndarray, clear: float, cell: float) -> float:
+    """The largest height step (m) between neighbouring far-span columns (one cell apart, on one
+    side of the axis). A free surface steps by a few mm; a step of several cells is the surface
+    detection jumping, e.g. under the dilute flow that leaves a big pipe, to the bed below the
+    cavity in its lee."""
+    keep = np.abs(x) >= clear
+    order = np.argsort(x[keep])
+    xs, ys = x[keep][order], y[keep][order]
+    near = np.isclose(np.diff(xs), cell, rtol=1e-6)
+    return float(np.max(np.abs(np.diff(ys))[near])) if near.any() else math.nan
 
 
 #: The second, near-pipe reading of the reach: two normals that pass this far (in drum radii:
@@ -914,6 +928,11 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
+#: The largest step (m) between neighbouring surface columns the curving claims accept: two of
+#: the campaign's 8 mm section cells.
+SURFACE_MAX_STEP = 0.016
+
+
 def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
     """The two claims on the free surface's curving (:func:`surface_far`): that it grows with Fr,
     and that with a bigger pipe it is there at a lower Fr, i.e. larger at equal Fr and beta.
@@ -932,6 +951,8 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
         return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_rms_far"),
                       "needs surface_rms_far (collect)") for k, t in texts.items()]
     sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["surface_rms_far"])
+    step = pd.to_numeric(sel.get("surface_step_far", pd.Series(np.nan, index=sel.index)), errors="coerce")
+    stepped, sel = sel[step > SURFACE_MAX_STEP], sel[~(step > SURFACE_MAX_STEP)]
     sel = sel.assign(curve_mm=1e3 * sel["surface_rms_far"], s_mm=1e3 * sel["surface_s_far"],
                      bow_mm=1e3 * sel["surface_bow_far"])
     pts = (sel.groupby(["config", "rpm", "beta"], as_index=False)
@@ -942,7 +963,9 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
              "the repose fit's columns at 0.3 Rd < |x| < 0.6 Rd (clear of the largest pipe, the same at every pipe; "
              "drumlig.analyse.surface); listed as rms [S, bow], the cubic's Legendre P3 and P2 coefficients (mm); "
              f"certain calls of every regime pooled (the paper sees it best in MU); {len(sel)} of {n_runs} runs "
-             "have it (the runs collected since collect reads it)")
+             "have it (the runs collected since collect reads it)"
+             + (f"; left out, a surface stepping by more than {1e3 * SURFACE_MAX_STEP:.0f} mm between neighbouring "
+                f"columns (the detection jumping, not a surface): {', '.join(stepped['run'])}" if len(stepped) else ""))
     out = []
     for key, x, by, xname in (("curvy_fr", "froude", ["config", "beta"], "Fr"),
                               ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd")):

@@ -803,6 +803,13 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     # the same with the pipe: flat in the pipe does not hold, rising with Fr still does
     s = study(lambda r: 1e-3 * (2 + 100 * r["froude"] + rng.normal(0, 0.05)))
     assert verdict(s, "curvy_pipe").verdict == "does not hold" and verdict(s, "curvy_fr").verdict == "holds"
+    # a surface that steps between neighbouring columns (the detection jumping) is left out, and named
+    layers = pd.read_csv(tmp_path / ps.LAYER_FILE)
+    layers["surface_step_far"] = np.where(layers["run"].str.startswith("C1_rpm10"), 0.05, 0.004)
+    layers.to_csv(tmp_path / ps.LAYER_FILE, index=False)
+    c = verdict(study_of(rows, tmp_path), "curvy_fr")
+    assert "8 of 11 runs have it" in c.test and "left out, a surface stepping by more than 16 mm" in c.test
+    assert "C1_rpm10_b1.00" in c.test
     # flat in Fr does not hold; a record without the column cannot tell
     fr3 = np.array([ps.froude(rpm) for rpm in (10.0, 30.0, 40.0)])
     zigzag = dict(zip((10.0, 30.0, 40.0), np.cross(np.ones(3), fr3 - fr3.mean())))  # orthogonal to a line in Fr
@@ -825,6 +832,11 @@ def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():
     assert rows["C0"]["surface_columns_far"] == int(np.sum((np.abs(centres) < 0.12) & (np.abs(centres) > 0.064)))
     assert rows["C0"]["surface_rms_far"] > rows["C3"]["surface_rms_far"] > 0  # the bigger pipe reaches further
     assert math.isnan(ps.surface_far(section, {"angle": None}, rd)["surface_rms_far"])
+    # the largest step between neighbouring far columns: a jump of 0.1 m at one column is seen
+    x = centres[(np.abs(centres) < 0.12) & (np.abs(centres) >= 0.064)]
+    y = 0.6 * x - 0.1 * (x < -0.09)
+    assert ps.surface_far(section, {"angle": 31.0, "x": list(x), "y_surface": list(y)}, rd)["surface_step_far"] == \
+        pytest.approx(0.1 + 0.6 * 0.008)
     # the +x columns against the wall (a drum filled far above its axis): one side is no shape
     x = centres[(centres > -0.12) & (centres < -0.064)]
     one_side = ps.surface_far(section, {"angle": 50.0, "x": list(x), "y_surface": list(1.2 * x)}, rd)
