@@ -302,34 +302,18 @@ FAR_SIDE_COLUMNS = 2
 def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float) -> dict[str, float]:
     """The free surface's shape (:mod:`drumlig.analyse.surface`) on the columns clear of the
     paper's largest pipe (C0, Rp = 0.3 Rd) by the half cell the repose fit keeps from a pipe,
-    the same columns at every pipe, so that pipes compare (the rms, S and bow in m); NaN when
-    fewer than five such columns have a surface, or fewer than :data:`FAR_SIDE_COLUMNS` on
-    either side of the axis (the others lie against the wall)."""
+    the same columns at every pipe, so that pipes compare (the rms, S and bow in m, the largest
+    step between neighbouring columns); NaN when fewer than five such columns have a surface, or
+    fewer than :data:`FAR_SIDE_COLUMNS` on either side of the axis (the others lie against the
+    wall)."""
     xs = np.unique(section["x"].to_numpy(float))
     half = 0.5 * float(np.min(np.diff(xs))) if xs.size > 1 else 0.0
-    clear = rd / min(CONFIGS.values()) + half
-    shape = shape_of_repose(repose, clear)
-    x = np.asarray(repose.get("x", []) if repose else [], float)
-    y = np.asarray(repose.get("y_surface", []) if repose else [], float)
-    # a cubic through one side of the axis alone is an extrapolation, not the surface's shape
-    sides = min(int(np.sum(x >= clear)), int(np.sum(x <= -clear)))
-    if shape is None or sides < FAR_SIDE_COLUMNS:
+    shape = shape_of_repose(repose, rd / min(CONFIGS.values()) + half)
+    if shape is None or shape.side_columns < FAR_SIDE_COLUMNS:
         return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far",
                               "surface_step_far"), math.nan)
     return {"surface_rms_far": shape.residual, "surface_s_far": shape.s, "surface_bow_far": shape.bow,
-            "surface_columns_far": shape.n_columns, "surface_step_far": _largest_step(x, y, clear, 2 * half)}
-
-
-def _largest_step(x: np.ndarray, y: np.ndarray, clear: float, cell: float) -> float:
-    """The largest height step (m) between neighbouring far-span columns (one cell apart, on one
-    side of the axis). A free surface steps by a few mm; a step of several cells is the surface
-    detection jumping, e.g. under the dilute flow that leaves a big pipe, to the bed below the
-    cavity in its lee."""
-    keep = np.abs(x) >= clear
-    order = np.argsort(x[keep])
-    xs, ys = x[keep][order], y[keep][order]
-    near = np.isclose(np.diff(xs), cell, rtol=1e-6)
-    return float(np.max(np.abs(np.diff(ys))[near])) if near.any() else math.nan
+            "surface_columns_far": shape.n_columns, "surface_step_far": shape.largest_step}
 
 
 #: The second, near-pipe reading of the reach: two normals that pass this far (in drum radii:
@@ -695,11 +679,11 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
                 found, settled = done_higher.get(_point_key(config, rpm, beta), ("", False))
                 # at a named preset, a call there is done; for progress only a certain call settles the point
                 done = bool(found) and (at_fidelity is not None or settled)
+                status = "rerun at a higher fidelity" + (f" -> {at_fidelity}" if at_fidelity else "")
+                if found:
+                    status = f"run at {found}" + ("" if done else f"; still uncertain: {status}")
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
-                             f"{' (all uncertain)' if unsure.all() else ''}: "
-                             + (f"run at {found}" if found else "")
-                             + ("" if done else ("; still uncertain: " if found else "")
-                                + "rerun at a higher fidelity" + (f" -> {at_fidelity}" if at_fidelity else "")))
+                             f"{' (all uncertain)' if unsure.all() else ''}: {status}")
                 if at_fidelity and not done:
                     tables.append(_point_table(config, rpm, beta))
             continue
@@ -951,6 +935,7 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
         return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_rms_far"),
                       "needs surface_rms_far (collect)") for k, t in texts.items()]
     sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["surface_rms_far"])
+    n_have = len(sel)
     step = pd.to_numeric(sel.get("surface_step_far", pd.Series(np.nan, index=sel.index)), errors="coerce")
     stepped, sel = sel[step > SURFACE_MAX_STEP], sel[~(step > SURFACE_MAX_STEP)]
     sel = sel.assign(curve_mm=1e3 * sel["surface_rms_far"], s_mm=1e3 * sel["surface_s_far"],
@@ -962,10 +947,11 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
     extra = ("; the curving is the rms distance (mm) of the free surface's heights from their straight line, on "
              "the repose fit's columns at 0.3 Rd < |x| < 0.6 Rd (clear of the largest pipe, the same at every pipe; "
              "drumlig.analyse.surface); listed as rms [S, bow], the cubic's Legendre P3 and P2 coefficients (mm); "
-             f"certain calls of every regime pooled (the paper sees it best in MU); {len(sel)} of {n_runs} runs "
+             f"certain calls of every regime pooled (the paper sees it best in MU); {n_have} of {n_runs} runs "
              "have it (the runs collected since collect reads it)"
-             + (f"; left out, a surface stepping by more than {1e3 * SURFACE_MAX_STEP:.0f} mm between neighbouring "
-                f"columns (the detection jumping, not a surface): {', '.join(stepped['run'])}" if len(stepped) else ""))
+             + (f"; left out, {len(stepped)} whose surface steps by more than {1e3 * SURFACE_MAX_STEP:.0f} mm between "
+                f"neighbouring columns (the detection jumping, not a surface): {', '.join(stepped['run'])}"
+                if len(stepped) else ""))
     out = []
     for key, x, by, xname in (("curvy_fr", "froude", ["config", "beta"], "Fr"),
                               ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd")):

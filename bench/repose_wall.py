@@ -56,7 +56,7 @@ def compare(run: Path) -> dict | None:
     for label, fit in (("old", old), ("new", repose)):
         layer = layer_of_map(section, fit, rd, rp, omega)
         row[f"angle_{label}"] = fit["angle"]
-        row[f"h_{label}_mm"] = 1e3 * fit["intercept"] / math.hypot(1.0, fit["slope"])
+        row[f"h_{label}_mm"] = 1e3 * layer.surface_height if layer is not None else math.nan
         row[f"reach_{label}"] = layer.reach if layer is not None else math.nan
     return row
 

@@ -52,6 +52,16 @@ def test_the_polynomials_are_centred_on_the_axis():
     assert shape.bow == pytest.approx(0.003, abs=1e-12) and shape.s == pytest.approx(-0.002, abs=1e-12)
 
 
+def test_the_side_columns_and_the_largest_step():
+    # a jump of 0.1 m between two neighbouring columns on the lower side; the pipe's gap is no step
+    y = 0.5 * X - 0.1 * (X < -0.09)
+    shape = surface_shape(X, y)
+    assert shape.largest_step == pytest.approx(0.1 + 0.5 * 0.008)
+    assert surface_shape(X, 0.5 * X).largest_step == pytest.approx(0.5 * 0.008)  # not across the 0.056 m gap
+    assert shape.side_columns == int(np.sum(X > 0)) == int(np.sum(X < 0))
+    assert surface_shape(X[X < 0.03], 0.5 * X[X < 0.03]).side_columns == 1  # one column right of the axis
+
+
 def test_columns_near_the_axis_can_be_left_out():
     y = 0.5 * X + 0.004 * np.exp(-(X / 0.03) ** 2)  # a bump over the pipe
     near, far = surface_shape(X, y), surface_shape(X, y, min_abs_x=0.06)

@@ -226,10 +226,10 @@ def _layer_row(layer: FlowingLayer | None) -> dict[str, float]:
 
 def _surface_row(shape: SurfaceShape | None) -> dict[str, float]:
     """The surface-shape columns of a summary row (m; NaN without a surface fit)."""
-    keys = ("surface_bow", "surface_s", "surface_residual")
+    keys = ("surface_bow", "surface_s", "surface_residual", "surface_step")
     if shape is None:
         return dict.fromkeys(keys, math.nan)
-    return dict(zip(keys, (shape.bow, shape.s, shape.residual)))
+    return dict(zip(keys, (shape.bow, shape.s, shape.residual, shape.largest_step)))
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:

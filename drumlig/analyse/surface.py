@@ -50,6 +50,14 @@ class SurfaceShape:
         polynomials' argument.
     n_columns : int
         Columns fitted.
+    side_columns : int
+        Columns on the side of the axis that has fewer: a cubic through one side alone is an
+        extrapolation across the other, not the surface's shape.
+    largest_step : float
+        The largest height step (m) between neighbouring columns (the closest spacing apart, so
+        not across the pipe's shadow); NaN without two neighbours. A free surface steps by a few
+        mm; several cells is the detection jumping, e.g. from the dilute flow leaving a big pipe
+        to the bed below the cavity in its lee.
     """
 
     bow: float
@@ -57,6 +65,8 @@ class SurfaceShape:
     residual: float
     half_span: float
     n_columns: int
+    side_columns: int
+    largest_step: float
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -92,7 +102,18 @@ def surface_shape(x: np.ndarray, y_surface: np.ndarray, min_abs_x: float = 0.0) 
     c = legendre.legfit(x / half, y, 3)
     slope, intercept = np.polyfit(x, y, 1)
     residual = math.sqrt(float(np.mean((y - (slope * x + intercept)) ** 2)))
-    return SurfaceShape(bow=float(c[2]), s=float(c[3]), residual=residual, half_span=half, n_columns=int(x.size))
+    return SurfaceShape(bow=float(c[2]), s=float(c[3]), residual=residual, half_span=half, n_columns=int(x.size),
+                        side_columns=int(min(np.sum(x > 0), np.sum(x < 0))), largest_step=_largest_step(x, y))
+
+
+def _largest_step(x: np.ndarray, y: np.ndarray) -> float:
+    """The largest ``|dy|`` between columns the closest spacing apart (m); NaN with fewer than two."""
+    order = np.argsort(x)
+    dx, dy = np.diff(x[order]), np.abs(np.diff(y[order]))
+    if dx.size == 0:
+        return math.nan
+    near = np.isclose(dx, dx.min(), rtol=1e-6)
+    return float(dy[near].max())
 
 
 def shape_of_repose(repose: dict, min_abs_x: float = 0.0) -> SurfaceShape | None:
