@@ -55,7 +55,7 @@ import pandas as pd
 
 from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, LayerOptions, layer_of_map
 from drumlig.analyse.regime import RegimeOptions, classify
-from drumlig.analyse.surface import shape_of_repose
+from drumlig.analyse.surface import outline_of_map, shape_of_repose
 from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
 from drumlig.render.fidelity import get_fidelity
@@ -271,7 +271,8 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
 LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
                  "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
-                 "surface_bow_far", "surface_columns_far", "surface_step_far"]
+                 "surface_bow_far", "surface_columns_far", "surface_step_far", "outline_angle", "reach_outline",
+                 "outline_rms_far", "outline_s_far", "outline_bow_far", "outline_columns_far", "outline_step_far"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -287,33 +288,38 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
         sec = pd.read_csv(section)
         layer = layer_of_map(sec, repose, rd, rd / ratio, omega)
         near = layer_of_map(sec, repose, rd, rd / ratio, omega, LayerOptions(offsets=near_offsets(ratio)))
+        outline = outline_of_map(sec, repose, rd, rd / ratio) or {}
+        on_outline = layer_of_map(sec, outline, rd, rd / ratio, omega)
     except (OSError, KeyError, ValueError, pd.errors.ParserError):  # ConfigError is a ValueError
         return None
     if layer is None or near is None:
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
-            "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd)}
+            "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd),
+            "outline_angle": math.nan if outline.get("angle") is None else float(outline["angle"]),
+            "reach_outline": on_outline.reach if on_outline is not None else math.nan,
+            **surface_far(sec, outline, rd, "outline")}
 
 
 #: The fewest far-span columns :func:`surface_far` needs on each side of the axis.
 FAR_SIDE_COLUMNS = 2
 
 
-def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float) -> dict[str, float]:
+def surface_far(section: pd.DataFrame, repose: dict[str, Any], rd: float, name: str = "surface") -> dict[str, float]:
     """The free surface's shape (:mod:`drumlig.analyse.surface`) on the columns clear of the
     paper's largest pipe (C0, Rp = 0.3 Rd) by the half cell the repose fit keeps from a pipe,
     the same columns at every pipe, so that pipes compare (the rms, S and bow in m, the largest
     step between neighbouring columns); NaN when fewer than five such columns have a surface, or
     fewer than :data:`FAR_SIDE_COLUMNS` on either side of the axis (the others lie against the
-    wall)."""
+    wall). ``repose`` is ``repose.json`` or the outline (:func:`outline_of_map`, ``name``
+    "outline"), keyed alike; ``name`` prefixes the columns."""
     xs = np.unique(section["x"].to_numpy(float))
     half = 0.5 * float(np.min(np.diff(xs))) if xs.size > 1 else 0.0
     shape = shape_of_repose(repose, rd / min(CONFIGS.values()) + half)
+    keys = [f"{name}_{k}_far" for k in ("rms", "s", "bow", "columns", "step")]
     if shape is None or shape.side_columns < FAR_SIDE_COLUMNS:
-        return dict.fromkeys(("surface_rms_far", "surface_s_far", "surface_bow_far", "surface_columns_far",
-                              "surface_step_far"), math.nan)
-    return {"surface_rms_far": shape.residual, "surface_s_far": shape.s, "surface_bow_far": shape.bow,
-            "surface_columns_far": shape.n_columns, "surface_step_far": shape.largest_step}
+        return dict.fromkeys(keys, math.nan)
+    return dict(zip(keys, (shape.residual, shape.s, shape.bow, shape.n_columns, shape.largest_step)))
 
 
 #: The second, near-pipe reading of the reach: two normals that pass this far (in drum radii:
@@ -912,46 +918,49 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
-#: The largest step (m) between neighbouring surface columns the curving claims accept: two of
-#: the campaign's 8 mm section cells.
-SURFACE_MAX_STEP = 0.016
+#: The largest step (m) between neighbouring columns of the outline a curving claim keeps: three
+#: section cells. On the 14 run folders measured the outline's far-span steps are 5-17 mm (slope
+#: included); the half-bulk surface's detection jumps are 99-155 mm.
+OUTLINE_MAX_STEP = 0.024
 
 
 def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
     """The two claims on the free surface's curving (:func:`surface_far`): that it grows with Fr,
     and that with a bigger pipe it is there at a lower Fr, i.e. larger at equal Fr and beta.
 
-    The paper judges "curvy" by eye and counts the pipe's own deflection of the flow in it, so the
-    measure is the whole departure from a straight surface, the rms of the surface heights about
-    their line (``surface_rms_far``, mm), on the columns clear of the largest pipe, the same for
-    every pipe; the S (odd about the axis, the drum's cascading bend) and the bow (even, where a
-    pipe on the axis bends the surface) are listed beside it. Certain calls only."""
+    The paper judges "curvy" by eye on its snapshots, the outline of the material, and counts the
+    pipe's own deflection of the flow in it. So the surface is the outline (at a tenth of the bulk
+    solid fraction, :func:`drumlig.analyse.surface.outline_of_map`), not the half-bulk surface of
+    the repose fit, which steps down to the bed under a dilute flow; the measure is the whole
+    departure from a straight surface, the rms of the outline's heights about their line
+    (``outline_rms_far``, mm), on the columns clear of the largest pipe, the same for every pipe;
+    the S (odd about the axis, the drum's cascading bend) and the bow (even, where a pipe on the
+    axis bends the surface) are listed beside it. Certain calls only."""
     texts = {"curvy_fr": "the surface of the flow becomes curvy as Fr rises (visible in MU)",
              "curvy_pipe": "with bigger pipes the curved surface appears at a lower Fr"}
-    have = layers is not None and "surface_rms_far" in layers and layers["surface_rms_far"].notna().any()
+    have = layers is not None and "outline_rms_far" in layers and layers["outline_rms_far"].notna().any()
     if not have:
-        why = ("the record has no surface_rms_far: collect reads it from a run folder's analysis (analyse and "
+        why = ("the record has no outline_rms_far: collect reads it from a run folder's analysis (analyse and "
                "collect the runs again while their folders exist)")
-        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no surface_rms_far"),
-                      "needs surface_rms_far (collect)") for k, t in texts.items()]
-    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["surface_rms_far"])
+        return [Claim(k, "3.1", t, "Fig. 2, Appendix A", "not measured: " + why, _cannot(n_runs, "no outline_rms_far"),
+                      "needs outline_rms_far (collect)") for k, t in texts.items()]
+    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["outline_rms_far"])
     n_have = len(sel)
-    step = pd.to_numeric(sel.get("surface_step_far", pd.Series(np.nan, index=sel.index)), errors="coerce")
-    stepped, sel = sel[step > SURFACE_MAX_STEP], sel[~(step > SURFACE_MAX_STEP)]
-    sel = sel.assign(curve_mm=1e3 * sel["surface_rms_far"], s_mm=1e3 * sel["surface_s_far"],
-                     bow_mm=1e3 * sel["surface_bow_far"])
+    step = pd.to_numeric(sel.get("outline_step_far", pd.Series(np.nan, index=sel.index)), errors="coerce")
+    stepped, sel = sel[step > OUTLINE_MAX_STEP], sel[~(step > OUTLINE_MAX_STEP)]
+    sel = sel.assign(curve_mm=1e3 * sel["outline_rms_far"], s_mm=1e3 * sel["outline_s_far"],
+                     bow_mm=1e3 * sel["outline_bow_far"])
     pts = (sel.groupby(["config", "rpm", "beta"], as_index=False)
            .agg(froude=("froude", "mean"), ratio=("ratio", "mean"), curve_mm=("curve_mm", "mean"),
                 s_mm=("s_mm", "mean"), bow_mm=("bow_mm", "mean"), n_seeds=("run", "size")))
     pts["pipe"] = 1.0 / pts["ratio"].astype(float)
-    extra = ("; the curving is the rms distance (mm) of the free surface's heights from their straight line, on "
-             "the repose fit's columns at 0.3 Rd < |x| < 0.6 Rd (clear of the largest pipe, the same at every pipe; "
-             "drumlig.analyse.surface); listed as rms [S, bow], the cubic's Legendre P3 and P2 coefficients (mm); "
-             f"certain calls of every regime pooled (the paper sees it best in MU); {n_have} of {n_runs} runs "
-             "have it (the runs collected since collect reads it)"
-             + (f"; left out, {len(stepped)} whose surface steps by more than {1e3 * SURFACE_MAX_STEP:.0f} mm between "
-                f"neighbouring columns (the detection jumping, not a surface): {', '.join(stepped['run'])}"
-                if len(stepped) else ""))
+    extra = ("; the curving is the rms distance (mm) of the outline of the flow (the free surface at 0.1 of the bulk "
+             "solid fraction, drumlig.analyse.surface) from its straight line, on the columns at 0.3 Rd < |x| < 0.6 Rd "
+             "(clear of the largest pipe, the same at every pipe); listed as rms [S, bow], the cubic's Legendre P3 and "
+             f"P2 coefficients (mm); certain calls of every regime pooled (the paper sees it best in MU); {n_have} of "
+             f"{n_runs} runs have it (the runs collected since collect reads it)"
+             + (f"; left out, {len(stepped)} whose outline steps by more than {1e3 * OUTLINE_MAX_STEP:.0f} mm between "
+                f"neighbouring columns: {', '.join(stepped['run'])}" if len(stepped) else ""))
     out = []
     for key, x, by, xname in (("curvy_fr", "froude", ["config", "beta"], "Fr"),
                               ("curvy_pipe", "pipe", ["rpm", "beta"], "Rp/Rd")):
@@ -1051,9 +1060,11 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
            "  rows collected before it was kept).",
            "- *flowing layer*: where the velocity relative to the drum's rigid rotation has fallen to "
            f"{BASE_FRACTION:g} of its peak.",
-           "- *surface rms [S, bow]*: the free surface's heights about their straight line on the columns at",
-           "  0.3 Rd < |x| < 0.6 Rd (the same at every pipe), and the S and the bow of a cubic fitted to them",
-           "  (`drumlig.analyse.surface`; blank for rows collected before it was kept).",
+           "- *outline*: the outline of the flow, the free surface at 0.1 of the bulk solid fraction (the top of the",
+           "  material; the fitted surface above is at half the bulk, the top of the dense bed, which steps down to the",
+           "  bed under a dilute flow): its angle, the reach on its line, and its heights' rms about their line on the",
+           "  columns at 0.3 Rd < |x| < 0.6 Rd (the same at every pipe) with the S and the bow of a cubic fitted to",
+           "  them, in mm (`drumlig.analyse.surface`; blank for rows collected before it was kept).",
            "",
            "The maps average the analysed revolutions of one run (2 at `fast`). The figure (`flowing_layer.png`,",
            "`.pdf`, written beside this page) sets the two depths against each other, read far from the pipe",
@@ -1065,21 +1076,21 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
             out += [f"## {name}", "", "No section map in this record.", ""]
             continue
         df = df.sort_values(["config", "rpm", "beta", "run"])
-        for col in ("reach_near", "surface_rms_far", "surface_s_far", "surface_bow_far"):
+        for col in ("reach_near", "outline_angle", "reach_outline", "outline_rms_far", "outline_s_far",
+                    "outline_bow_far"):
             df = df if col in df else df.assign(**{col: np.nan})
         out += [f"## {name}", "", "| run | pipe, speed, β | call (s) | surface angle, deg | h | pipe bottom | "
-                "zero-velocity depth (range) | reach | reach at the pipe | flowing layer (range) | surface rms [S, bow] |",
+                "zero-velocity depth (range) | reach | reach at the pipe | flowing layer (range) | "
+                "outline: angle, reach, rms [S, bow] |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in df.itertuples():
             unsure = "" if r.uncertain is False else " (uncertain)"
             near = f"{r.reach_near:.2f}" if pd.notna(r.reach_near) else "-"
-            shape = (f"{r.surface_rms_far * mm:.1f} [{r.surface_s_far * mm:+.1f}, {r.surface_bow_far * mm:+.1f}]"
-                     if pd.notna(r.surface_rms_far) else "-")
             out.append(f"| {r.run} | {r.config} {r.rpm:g} rpm β {r.beta:g} | {r.regime}{unsure} ({r.under_share:.3f}) | "
                        f"{r.angle:.1f} | {r.surface_height * mm:.0f} | {r.pipe_bottom_depth * mm:.0f} | "
                        f"{r.zero_depth * mm:.0f} ({r.zero_depth_min * mm:.0f}-{r.zero_depth_max * mm:.0f}) | "
                        f"{r.reach:.2f} | {near} | {r.layer_depth * mm:.0f} ({r.layer_depth_min * mm:.0f}-"
-                       f"{r.layer_depth_max * mm:.0f}) | {shape} |")
+                       f"{r.layer_depth_max * mm:.0f}) | {_outline_cell(r)} |")
         n_runs = len(study.called)
         out += ["", f"{len(df)} of the record's {n_runs} called runs have a section map"
                 + (" (the others were collected before `collect` kept one, from folders since gone)."
@@ -1092,8 +1103,23 @@ def layers_markdown(sources: Sequence[tuple[str, Study]]) -> str:
             out += [f"- *Sensitivity, read at the pipe* (chosen after the far-field reading, so not the claim's test): "
                     f"the zero-velocity depth on two normals passing {NEAR_CLEARANCE:g} Rd from the pipe's wall, one "
                     f"either side: {_reach_text(sel, bad, ranges, 'reach_near')}."]
+        sel, bad, ranges = reach_agreement(df, "reach_outline")
+        if len(sel):
+            out += [f"- *Sensitivity, on the outline* (the normals and h on the line of the outline of the flow, not "
+                    f"of the half-bulk surface): {_reach_text(sel, bad, ranges, 'reach_outline')}."]
         out.append("")
     return "\n".join(out)
+
+
+def _outline_cell(r: Any) -> str:
+    """The layers page's outline cell of one run: angle, reach on its line, far-span rms [S, bow]."""
+    if pd.isna(r.outline_angle):
+        return "-"
+    mm = 1000.0
+    reach = f"{r.reach_outline:.2f}" if pd.notna(r.reach_outline) else "-"
+    shape = (f"{r.outline_rms_far * mm:.1f} [{r.outline_s_far * mm:+.1f}, {r.outline_bow_far * mm:+.1f}]"
+             if pd.notna(r.outline_rms_far) else "-")
+    return f"{r.outline_angle:.1f}, {reach}, {shape}"
 
 
 def _fmt_err(v: float, e: float) -> str:

@@ -200,6 +200,10 @@ def _echo_run(result) -> None:
     if shape is not None:
         click.echo(f"  free surface: S {1e3 * shape.s:+.1f} mm, bow {1e3 * shape.bow:+.1f} mm, "
                    f"{1e3 * shape.residual:.1f} mm rms from its line over {shape.n_columns} columns")
+    outline = result.outline or {}
+    if outline.get("angle") is not None:
+        click.echo(f"  outline of the flow (at {outline['threshold_fraction']:g} of the bulk): {outline['angle']:.1f} deg, "
+                   f"{1e3 * outline['residual']:.1f} mm rms from its line over {outline['n_columns']} columns")
     renewal = result.renewal_summary or {}
     if renewal.get("available"):
         ring, pipe = renewal["ring"], renewal["pipe"]

@@ -490,3 +490,36 @@ def test_the_surface_shape_is_read_off_the_repose_fit(real, capsys):
     assert row["surface_residual"] == pytest.approx(known.surface.residual) and row["surface_residual"] > 0.001
     _echo_run(known)
     assert "free surface: S -4.0 mm, bow +2.0 mm" in capsys.readouterr().out
+
+
+def test_the_outline_is_read_off_the_stored_map_and_keys_no_cache(real, capsys, count_compute):
+    from drumlig.analyse.fields.section import fit_free_surface, solid_fraction_grid
+
+    base = analyse_run(real)
+    assert base.outline is None and math.isnan(base.summary()["outline_angle"])  # no repose fit, no outline
+    # a map whose material tops out on y = 0.6 x + 0.02, under a dilute stream on the downhill side
+    rd, rp, cell = 0.2, 0.04, 0.008
+    c = np.arange(-rd + cell / 2, rd, cell)
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    top = 0.6 * X + 0.02
+    sf = np.where(Y < top, np.where((X < -0.06) & (Y >= top - 0.05), 0.12, 0.6), 0.0)
+    sf = np.where((np.hypot(X, Y) < rp) | (np.hypot(X, Y) > rd), 0.0, sf)
+    section = pd.DataFrame({"x": X.ravel(), "y": Y.ravel(), "solid_fraction": sf.ravel()})
+    repose = fit_free_surface(*solid_fraction_grid(section), rd, rp).as_dict()
+    run = {**base.record["run"], "drum_radius": rd, "pipe_radius": rp}
+    known = dataclasses.replace(base, section=section, repose=repose, record={**base.record, "run": run})
+    row = known.summary()
+    assert row["outline_angle"] == pytest.approx(math.degrees(math.atan(0.6)), abs=1.0)  # a cell's interpolation
+    assert row["angle_of_repose"] > row["outline_angle"] + 3 and row["outline_step"] < 2 * cell < row["surface_step"]
+    _echo_run(known)
+    assert f"outline of the flow (at 0.1 of the bulk): {row['outline_angle']:.1f} deg" in capsys.readouterr().out
+    # another threshold: a cache hit, the summary follows it, options.json records it
+    n = len(count_compute)
+    other = analyse_run(real, AnalysisOptions(outline_threshold=0.3))
+    assert other.from_cache and len(count_compute) == n and "outline_threshold" not in other.record["resolved"]
+    assert json.loads((real / "analysis" / "options.json").read_text())["options"]["outline_threshold"] == 0.3
+    at_bed = dataclasses.replace(known, options=other.options).summary()
+    assert at_bed["outline_angle"] > row["outline_angle"] + 3  # 0.3 of the bulk is under the 0.2 stream
+    for bad in (0, 1.0, True, "0.1"):
+        with pytest.raises(ConfigError, match="outline_threshold must lie strictly between 0 and 1"):
+            AnalysisOptions(outline_threshold=bad)

@@ -66,7 +66,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     assert verdict(s, "z2_moving").verdict == "holds"
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
-    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no surface_rms_far)"
+    assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no outline_rms_far)"
     assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; not measured)"
 
 
@@ -787,8 +787,8 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
 
     def study(rms):
         """The record with the far-span rms (m) rms(row) for every run but C2 20 rpm (collected before)."""
-        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, "surface_rms_far": rms(r), "surface_s_far": -1e-3,
-                   "surface_bow_far": 2e-3}
+        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, "outline_rms_far": rms(r), "outline_s_far": -1e-3,
+                   "outline_bow_far": 2e-3}
                   for r in rows if not (r["config"] == "C2" and r["rpm"] == 20.0)]
         pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
         return study_of(rows, tmp_path)
@@ -805,10 +805,10 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     assert verdict(s, "curvy_pipe").verdict == "does not hold" and verdict(s, "curvy_fr").verdict == "holds"
     # a surface that steps between neighbouring columns (the detection jumping) is left out, and named
     layers = pd.read_csv(tmp_path / ps.LAYER_FILE)
-    layers["surface_step_far"] = np.where(layers["run"].str.startswith("C1_rpm10"), 0.05, 0.004)
+    layers["outline_step_far"] = np.where(layers["run"].str.startswith("C1_rpm10"), 0.05, 0.004)
     layers.to_csv(tmp_path / ps.LAYER_FILE, index=False)
     c = verdict(study_of(rows, tmp_path), "curvy_fr")
-    assert "9 of 11 runs have it" in c.test and "left out, 1 whose surface steps by more than 16 mm" in c.test
+    assert "9 of 11 runs have it" in c.test and "left out, 1 whose outline steps by more than 24 mm" in c.test
     assert "6 points in 2 series" in c.measured and "C1 beta 1" not in c.measured  # C1 is left with 2 speeds
     assert "C1_rpm10_b1.00" in c.test
     # flat in Fr does not hold; a record without the column cannot tell

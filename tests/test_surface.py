@@ -1,8 +1,9 @@
-"""The free surface's shape: Legendre coefficients of known surfaces, exactly."""
+"""The free surface: the shape of known surfaces (Legendre coefficients, exactly) and the outline of the flow."""
 
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from numpy.polynomial import legendre
 
@@ -84,3 +85,77 @@ def test_too_few_columns_or_no_fit():
     assert shape_of_repose({"angle": 30.0, "slope": 0.6, "intercept": 0.0}) is None
     assert shape_of_repose({"angle": 30.0, "x": list(X[:3]), "y_surface": list(X[:3])}) is None
     assert shape_of_repose({"angle": 30.0, "x": list(X), "y_surface": list(0.5 * X)}).n_columns == X.size
+
+
+# ---------------------------------------------------------------- the outline of the flow
+RD, CELL, RP = 0.2, 0.008, 0.04
+
+
+def _stream_over_a_cavity():
+    """A section map whose material tops out at y = 0.6 x + 0.02 everywhere, but whose downhill
+    side (x < -0.06) is a dilute stream (solid fraction 0.15, a quarter of the bed's 0.6) 56 mm
+    thick over a 24 mm cavity over the dense bed: the half-bulk surface is the bed's, 80 mm under
+    the material's top there."""
+    from drumlig.analyse.fields.section import SectionField
+
+    c = SectionField(RD, CELL, (0.0, 0.1)).centres
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    top = 0.6 * X + 0.02
+    sf = np.where(Y < top, 0.6, 0.0)
+    downhill = X < -0.06
+    sf = np.where(downhill & (Y < top) & (Y >= top - 0.056), 0.15, sf)
+    sf = np.where(downhill & (Y < top - 0.056) & (Y >= top - 0.08), 0.0, sf)
+    sf = np.where((np.hypot(X, Y) < RP) | (np.hypot(X, Y) > RD), 0.0, sf)
+    df = pd.DataFrame({"x": X.ravel(), "y": Y.ravel(), "solid_fraction": sf.ravel()})
+    return c, sf, df
+
+
+def test_a_section_table_gives_back_its_grid_exactly(tmp_path):
+    from drumlig.analyse.fields.section import fit_free_surface, solid_fraction_grid
+
+    c, sf, df = _stream_over_a_cavity()
+    df.sample(frac=1.0, random_state=3).to_csv(tmp_path / "section.csv", index=False)  # rows in any order
+    grid, centres, cell = solid_fraction_grid(pd.read_csv(tmp_path / "section.csv"))
+    assert np.array_equal(grid, sf) and np.array_equal(centres, c) and cell == CELL
+    # the same columns as the map it was written from, a pipe's edge falling on a column's centre included
+    a, b = (fit_free_surface(g, cc, CELL, RD, RP) for g, cc in ((sf, c), (grid, centres)))
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.y_surface, b.y_surface) and a.bulk == b.bulk
+    assert np.any(np.isclose(np.abs(a.x), RP + CELL / 2))
+    from drumlig.errors import AnalysisError
+
+    with pytest.raises(AnalysisError, match="not a square grid"):
+        solid_fraction_grid(df.iloc[:-1])
+
+
+def test_the_outline_follows_a_dilute_stream_the_half_bulk_surface_drops_under():
+    from drumlig.analyse.fields.section import fit_free_surface
+    from drumlig.analyse.surface import OUTLINE_THRESHOLD, outline_of_map
+
+    c, sf, df = _stream_over_a_cavity()
+    repose = fit_free_surface(sf, c, CELL, RD, RP).as_dict()
+    half = shape_of_repose(repose)
+    assert repose["bulk"] == pytest.approx(0.6)
+    assert half.largest_step > 0.07  # the dense bed under the stream, 80 mm below the top
+    outline = outline_of_map(df, repose, RD, RP)
+    assert outline["threshold_fraction"] == OUTLINE_THRESHOLD and outline["bulk"] == repose["bulk"]
+    x, y = np.asarray(outline["x"]), np.asarray(outline["y_surface"])
+    assert np.array_equal(x, repose["x"])  # the same columns
+    assert np.all(np.abs(y - (0.6 * x + 0.02)) < CELL)  # the material's top, within a cell
+    assert outline["angle"] == pytest.approx(math.degrees(math.atan(0.6)), abs=0.5)
+    assert repose["angle"] > outline["angle"] + 5  # the half-bulk line joins the top to the bed
+    assert shape_of_repose(outline).largest_step < 0.6 * CELL + CELL
+    # at half the bulk the outline is the repose fit's surface again
+    same = outline_of_map(df, repose, RD, RP, threshold=0.5)
+    assert np.array_equal(same["y_surface"], repose["y_surface"])
+
+
+def test_the_outline_needs_a_repose_fit_and_a_fraction():
+    from drumlig.analyse.surface import outline_of_map
+
+    _, _, df = _stream_over_a_cavity()
+    assert outline_of_map(df, {"angle": None, "error": "too few"}, RD, RP) is None
+    few = outline_of_map(df.assign(solid_fraction=0.0), {"angle": 30.0, "bulk": 0.6}, RD, RP)
+    assert few["angle"] is None and "columns" in few["error"]
+    for bad in (0.0, 1.0, -0.1):
+        with pytest.raises(ConfigError, match="outline_threshold must lie strictly between 0 and 1"):
+            outline_of_map(df, {"angle": 30.0, "bulk": 0.6}, RD, RP, threshold=bad)

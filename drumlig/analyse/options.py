@@ -11,6 +11,7 @@ import numpy as np
 from drumlig.analyse.fields.ring import PACKING_METHODS, RING_PACKING_METHOD
 from drumlig.analyse.fields.voxel import DEFAULT_VOXEL_FRACTION
 from drumlig.analyse.layer import LayerOptions
+from drumlig.analyse.surface import OUTLINE_THRESHOLD
 from drumlig.analyse.regime import RegimeOptions, ZoneOptions
 from drumlig.analyse.renewal import RenewalOptions
 from drumlig.errors import ConfigError
@@ -85,6 +86,11 @@ class AnalysisOptions:
     layer : LayerOptions
         Where and how the flowing layer is read off the section map
         (:mod:`drumlig.analyse.layer`; the ``layer_*`` summary columns).
+    outline_threshold : float
+        The outline of the flow, the free surface at this fraction of the bulk solid fraction
+        (:func:`drumlig.analyse.surface.outline_of_map`; the ``outline_*`` summary columns), beside
+        the repose fit's surface at half the bulk. Read off the stored section map, so, like
+        ``layer``, it keys no cache.
     """
 
     voxel_size: float | None = None
@@ -103,6 +109,7 @@ class AnalysisOptions:
     skip_bad_frames: bool = False
     renewal: RenewalOptions = field(default_factory=RenewalOptions)
     layer: LayerOptions = field(default_factory=LayerOptions)
+    outline_threshold: float = OUTLINE_THRESHOLD
 
     def __post_init__(self) -> None:
         _opt_positive(self.voxel_size, "voxel_size")
@@ -139,6 +146,10 @@ class AnalysisOptions:
             raise ConfigError(f"renewal must be a RenewalOptions, got {type(self.renewal).__name__}")
         if not isinstance(self.layer, LayerOptions):
             raise ConfigError(f"layer must be a LayerOptions, got {type(self.layer).__name__}")
+        t = self.outline_threshold
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1:
+            raise ConfigError(f"outline_threshold must lie strictly between 0 and 1 (a fraction of the bulk solid "
+                              f"fraction), got {t!r}")
 
     @property
     def zones(self) -> ZoneOptions:
@@ -179,8 +190,8 @@ class AnalysisOptions:
         skip = self.skip if self.skip is not None else float(record.inputs["numerics"]["transient_revolutions"])
         # only when set: the cache keys of default analyses stay as they were
         tolerance = {k: True for k in ("allow_gaps", "skip_bad_frames") if getattr(self, k)}
-        # no layer here: it is read off the cached section map, so its options key no cache
-        # (analyse_run records them in options.json, also on a cache hit)
+        # no layer or outline here: they are read off the cached section map, so their options key
+        # no cache (analyse_run records them in options.json, also on a cache hit)
         return {
             **tolerance,
             "voxel_size": self.voxel_size if self.voxel_size is not None else DEFAULT_VOXEL_FRACTION * r_mean,

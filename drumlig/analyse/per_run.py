@@ -69,7 +69,7 @@ from drumlig.analyse.regime import (
     summary_record,
     zone_metrics,
 )
-from drumlig.analyse.surface import SurfaceShape, shape_of_repose
+from drumlig.analyse.surface import SurfaceShape, outline_of_map, shape_of_repose
 from drumlig.dump import FrameIndex
 from drumlig.errors import AnalysisError, ConfigError
 from drumlig.files import plain, recover_folder, swap_folder, write_atomic
@@ -164,6 +164,21 @@ class RunAnalysis:
         return shape_of_repose(self.repose)
 
     @property
+    def outline(self) -> dict[str, Any] | None:
+        """The outline of the flow, the free surface at ``options.outline_threshold`` of the bulk
+        (:func:`drumlig.analyse.surface.outline_of_map`, keyed as ``repose``; milliseconds, so not
+        stored). None without a repose fit or the drum's radii, or for a map that is not a square
+        grid (a hand-edited ``section.csv``): like the layer, never fails an analysis."""
+        run = self.record.get("run", {})
+        if not all(isinstance(run.get(k), (int, float)) for k in ("drum_radius", "pipe_radius")):
+            return None
+        try:
+            return outline_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
+                                  self.options.outline_threshold)
+        except (KeyError, ValueError, AnalysisError):
+            return None
+
+    @property
     def n_revolutions(self) -> int:
         return int(self.profile["n_revolutions"].iloc[0])
 
@@ -204,6 +219,7 @@ class RunAnalysis:
                 "rev_agreement": _num(ev.get("rev_agreement")),
                 "angle_of_repose": _num(self.repose.get("angle")),
                 **_surface_row(self.surface),
+                **_outline_row(self.outline),
                 "n_revolutions": self.n_revolutions,
                 "n_frames": self.n_frames,
                 "voxel_size": self.record["resolved"]["voxel_size"],
@@ -230,6 +246,17 @@ def _surface_row(shape: SurfaceShape | None) -> dict[str, float]:
     if shape is None:
         return dict.fromkeys(keys, math.nan)
     return dict(zip(keys, (shape.bow, shape.s, shape.residual, shape.largest_step)))
+
+
+def _outline_row(outline: dict[str, Any] | None) -> dict[str, float]:
+    """The outline columns of a summary row: its angle (deg) and, as the surface columns, its
+    shape (m); NaN without an outline."""
+    shape = shape_of_repose(outline) if outline else None
+    row = {"outline_angle": _num(outline.get("angle")) if outline else math.nan}
+    surface = _surface_row(shape)
+    for key in ("bow", "s", "residual", "step"):
+        row[f"outline_{key}"] = surface[f"surface_{key}"]
+    return row
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:
@@ -520,13 +547,14 @@ def analyse_run(
 
 
 def _record_layer_options(hit: RunAnalysis) -> None:
-    """Write the layer options of a cache hit into its ``options.json`` when they differ from the
-    stored ones: they key no cache (the layer is read off the stored map), but the record must say
-    what the summary's ``layer_*`` columns used."""
-    asked = plain(hit.options.layer.as_dict())
-    if hit.record.get("options", {}).get("layer") == asked:
+    """Write the layer and outline options of a cache hit into its ``options.json`` when they
+    differ from the stored ones: they key no cache (both are read off the stored map), but the
+    record must say what the summary's ``layer_*`` and ``outline_*`` columns used."""
+    asked = {"layer": plain(hit.options.layer.as_dict()), "outline_threshold": float(hit.options.outline_threshold)}
+    stored = hit.record.get("options", {})
+    if all(stored.get(k) == v for k, v in asked.items()):
         return
-    hit.record.setdefault("options", {})["layer"] = asked
+    hit.record.setdefault("options", {}).update(asked)
     write_atomic(hit.folder / ANALYSIS_FILES["options"], json.dumps(plain(hit.record), indent=1, sort_keys=True))
 
 
@@ -613,13 +641,8 @@ def _repose(section: SectionField, pipe_radius: float, wall_clearance: float) ->
         fit = section.angle_of_repose(pipe_radius, wall_clearance=wall_clearance)
     except AnalysisError as exc:
         return {"angle": None, "error": str(exc), "wall_clearance": wall_clearance}
-    return {
-        "angle": fit.angle, "residual": fit.residual, "slope": fit.slope, "intercept": fit.intercept,
-        "bulk": fit.bulk, "threshold": fit.threshold, "x": fit.x, "y_surface": fit.y_surface,
-        "n_columns": fit.n_columns, "wall_columns": fit.wall_columns, "wall_clearance": wall_clearance,
-        "x_wall": fit.x_wall, "y_wall": fit.y_wall,
-        "units": "angle deg (rises towards +x), lengths m, wall_clearance section cells",
-    }
+    return {**fit.as_dict(), "wall_clearance": wall_clearance,
+            "units": "angle deg (rises towards +x), lengths m, wall_clearance section cells"}
 
 
 def _options_record(record, opts, resolved, plan: FramePlan, key, dumps, extra) -> dict[str, Any]:

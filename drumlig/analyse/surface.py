@@ -13,6 +13,14 @@ The four terms are fitted together. On the columns the fit keeps (it skips the p
 and a column may be missing at one end) the Legendre polynomials are not orthogonal, so the bow
 and the S are the least-squares cubic's coefficients, not projections: part of a pure S goes to
 the straight line, and an uneven set of columns mixes the even and odd parts a little.
+
+Two surfaces are read off the section map. The repose fit's (``repose.json``) places the surface
+at half the bulk solid fraction: the top of the dense bed. Where the flow down the surface is
+dilute (a cascading bed; the stream leaving a big pipe over the cavity in its lee) that bed lies
+under the flow, and its heights step, by 100-155 mm on the paper's drum, from the top of the
+material on the lifted side to the bed under the stream. The *outline* (:func:`outline_of_map`)
+places it at a tenth of the bulk (:data:`OUTLINE_THRESHOLD`, ``AnalysisOptions.outline_threshold``):
+the top of the material everywhere, the outline of the flow the paper's snapshots show.
 """
 
 from __future__ import annotations
@@ -23,11 +31,20 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.polynomial import legendre
 
-from drumlig.errors import ConfigError
+import pandas as pd
+
+from drumlig.analyse.fields.section import fit_free_surface, solid_fraction_grid
+from drumlig.errors import AnalysisError, ConfigError
 
 #: The fewest surface columns a shape is fitted to: four coefficients need five points to leave
 #: a residual.
 MIN_COLUMNS = 5
+#: Default of ``AnalysisOptions.outline_threshold``: the outline's level, as a fraction of the bulk
+#: solid fraction. On the paper's drum (8 mm cells, 4 mm beads) 0.1 and 0.2 give surfaces that
+#: step by at most 17 and 26 mm between neighbouring columns on 14 runs of every pipe at 20-40
+#: rpm, where half the bulk steps by up to 155 mm; below the dense bed's top it moves the surface
+#: by under a bead (the angle by < 1 degree on a rolling bed, C0 20 rpm beta -0.5).
+OUTLINE_THRESHOLD = 0.1
 
 
 @dataclass(frozen=True)
@@ -125,3 +142,33 @@ def shape_of_repose(repose: dict, min_abs_x: float = 0.0) -> SurfaceShape | None
         return surface_shape(np.asarray(repose["x"]), np.asarray(repose["y_surface"]), min_abs_x)
     except ConfigError:
         return None
+
+
+def outline_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe_radius: float,
+                   threshold: float = OUTLINE_THRESHOLD) -> dict | None:
+    """The outline of the flow: the free surface at ``threshold`` of the bulk solid fraction.
+
+    Read off the section map (``section.csv``) with the repose fit's bulk solid fraction and wall
+    clearance (``repose.json``), on the same columns, so that the two surfaces differ only by
+    their level (:func:`drumlig.analyse.fields.section.fit_free_surface`).
+
+    Returns
+    -------
+    dict or None
+        Keyed as ``repose.json`` (``angle`` deg, ``slope``, ``intercept`` m, ``x``, ``y_surface``
+        m, ...) plus ``threshold_fraction``, so :func:`shape_of_repose` and
+        :func:`drumlig.analyse.layer.layer_of_map` read it; ``angle`` None and an ``error`` when
+        too few columns show it. None without a repose fit (no bulk to scale by).
+    """
+    if not 0 < threshold < 1:
+        raise ConfigError(f"outline_threshold must lie strictly between 0 and 1 (a fraction of the bulk), got {threshold!r}")
+    if not repose or repose.get("angle") is None or not repose.get("bulk"):
+        return None
+    clearance = float(repose.get("wall_clearance", 1.0))
+    try:
+        sf, centres, cell = solid_fraction_grid(section)
+        fit = fit_free_surface(sf, centres, cell, drum_radius, pipe_radius, threshold=threshold, bulk=float(repose["bulk"]),
+                               wall_clearance=clearance)
+    except AnalysisError as exc:
+        return {"angle": None, "error": str(exc), "threshold_fraction": threshold}
+    return {**fit.as_dict(), "wall_clearance": clearance, "threshold_fraction": threshold}

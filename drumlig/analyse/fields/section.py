@@ -51,7 +51,7 @@ from drumlig.analyse.fields.spheres import default_voxel_size
 from drumlig.analyse.fields.voxel import sphere_volume_in_bins
 from drumlig.errors import AnalysisError, ConfigError
 
-__all__ = ["ReposeFit", "SectionField"]
+__all__ = ["ReposeFit", "SectionField", "fit_free_surface", "solid_fraction_grid"]
 
 #: The values of ``SectionField(solid=...)`` (recorded in options.json and the cache key).
 SECTION_SOLIDS: tuple[str, ...] = ("column", "voxel")
@@ -82,6 +82,13 @@ class ReposeFit:
     @property
     def wall_columns(self) -> int:
         return int(self.x_wall.size)
+
+    def as_dict(self) -> dict:
+        """The fit as ``repose.json`` holds it (arrays as arrays; ``threshold`` is the level)."""
+        return {"angle": self.angle, "residual": self.residual, "slope": self.slope, "intercept": self.intercept,
+                "bulk": self.bulk, "threshold": self.threshold, "x": self.x, "y_surface": self.y_surface,
+                "n_columns": self.n_columns, "wall_columns": self.wall_columns,
+                "x_wall": self.x_wall, "y_wall": self.y_wall}
 
     @property
     def n_columns(self) -> int:
@@ -341,89 +348,182 @@ class SectionField(Accumulator):
         min_columns: int = 3,
         wall_clearance: float = 1.0,
     ) -> ReposeFit:
-        """Dynamic angle of repose of the free surface from the averaged solid-fraction map.
+        """Dynamic angle of repose of the free surface from the averaged solid-fraction map
+        (:func:`fit_free_surface` of this map; arguments as there)."""
+        return fit_free_surface(self.solid_fraction, self.centres, self.cell_size, self.drum_radius, pipe_radius,
+                                threshold=threshold, x_fraction=x_fraction, bulk=bulk,
+                                min_columns=min_columns, wall_clearance=wall_clearance)
 
-        For each x column with ``|x| < x_fraction * Rd`` (and, given ``pipe_radius``, outside the
-        pipe's shadow ``|x| < pipe_radius + cell_size / 2``), the surface is the height at which the
-        solid fraction, read downwards from the top, first reaches ``threshold * bulk``: linear
-        interpolation between the centre of the topmost cell at or above that level and the cell
-        above it. A line fitted to these heights gives the angle (degrees, positive when the
-        surface rises towards +x) and the rms residual (m).
 
-        ``bulk`` defaults to the 75th percentile of the solid fraction of the cells that lie wholly
-        inside the drum (and wholly outside the pipe, given ``pipe_radius``) and hold solid.
+def solid_fraction_grid(section: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, float]:
+    """The solid-fraction map of a ``section.csv`` table (:meth:`SectionField.to_dataframe`).
+
+    Returns
+    -------
+    solid_fraction : ndarray, shape (n, n)
+        Indexed ``[ix, iy]``, as :attr:`SectionField.solid_fraction`.
+    centres : ndarray, shape (n,)
+        Cell centres along x and along y (m), as the table holds them.
+    cell_size : float
+        The cell edge (m), rounded to the picometre so that a map read back from its file places
+        the same columns as the map it was written from (a pipe's edge can fall on a column's).
+
+    Raises
+    ------
+    AnalysisError
+        If the table is not a square grid of equally spaced cells.
+    """
+    xs, ys = np.unique(section["x"].to_numpy(float)), np.unique(section["y"].to_numpy(float))
+    n = xs.size
+    steps = np.diff(xs)
+    if n < 2 or ys.size != n or len(section) != n * n or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+        raise AnalysisError(f"section map is not a square grid of equal cells ({len(section)} rows, "
+                            f"{xs.size} x and {ys.size} y values)")
+    grid = section.pivot(index="x", columns="y", values="solid_fraction").reindex(index=xs, columns=ys)
+    return grid.to_numpy(float), xs, round(float(steps.mean()), 12)
+
+
+def fit_free_surface(
+    solid_fraction: np.ndarray,
+    centres: np.ndarray,
+    cell_size: float,
+    drum_radius: float,
+    pipe_radius: float | None = None,
+    *,
+    threshold: float = 0.5,
+    x_fraction: float = 0.6,
+    bulk: float | None = None,
+    min_columns: int = 3,
+    wall_clearance: float = 1.0,
+) -> ReposeFit:
+    """The free surface of a solid-fraction map and the straight line fitted to it.
+
+    For each x column with ``|x| < x_fraction * Rd`` (and, given ``pipe_radius``, outside the
+    pipe's shadow ``|x| < pipe_radius + cell_size / 2``), the surface is the height at which the
+    solid fraction, read downwards from the top, first reaches ``threshold * bulk``: linear
+    interpolation between the centre of the topmost cell at or above that level and the cell
+    above it. A line fitted to these heights gives the angle (degrees, positive when the surface
+    rises towards +x) and the rms residual (m).
+
+    Which surface this finds depends on ``threshold``. At half the bulk (the default) it is the
+    top of the dense bed; where the flow down the surface is dilute (a cascading bed, the stream
+    leaving a big pipe) that bed lies under the flow, and the heights step from the top of the
+    material on the lifted side to the bed below the stream. A low threshold finds the top of the
+    material everywhere, the outline of the flow (:mod:`drumlig.analyse.surface`).
+
+    Parameters
+    ----------
+    solid_fraction : ndarray, shape (n, n)
+        Mean solid fraction per cell, indexed ``[ix, iy]``, on the square grid of
+        :class:`SectionField`.
+    centres : ndarray, shape (n,)
+        Cell centres along x and along y (m).
+    cell_size : float
+        Cell edge (m).
+    drum_radius : float
+        Drum inner radius Rd (m).
+    pipe_radius : float, optional
+        The pipe's radius (m): its shadow's columns and its cells are left out.
+    threshold : float
+        Fraction of the bulk solid fraction at which the surface is placed, in (0, 1).
+    x_fraction : float
+        Columns with ``|x| < x_fraction * Rd`` are read, in (0, 1].
+    bulk : float, optional
+        The bulk solid fraction. Default: the 75th percentile of the solid fraction of the cells
+        that lie wholly inside the drum (and wholly outside the pipe, given ``pipe_radius``) and
+        hold solid.
+    min_columns : int
+        The fewest columns a line is fitted to.
+    wall_clearance : float
         Columns whose topmost dense cell is the top row of the grid, or with no dense cell, are
         skipped, and so are columns whose surface lies less than ``wall_clearance`` cells from
         the drum's wall, ``|y| = sqrt(Rd^2 - x^2)``: in a drum filled far above its axis the bed
         rises against the wall on the lifted side, and that boundary is the wall, not a free
         surface (a fit through it flattens the angle); the same test at the lower wall drops a
-        column a thin bed only covers. Raises AnalysisError if fewer than ``min_columns``
-        columns remain.
-        """
-        sf = self.solid_fraction
-        if not 0 < threshold < 1:
-            raise ConfigError(f"threshold must be in (0, 1), got {threshold!r}")
-        if not 0 < x_fraction <= 1:
-            raise ConfigError(f"x_fraction must be in (0, 1], got {x_fraction!r}")
-        rp = None if pipe_radius is None else positive(pipe_radius, "pipe_radius")
-        c = self.centres
-        half = 0.5 * self.cell_size
-        X, Y = np.meshgrid(c, c, indexing="ij")
-        far = np.hypot(np.abs(X) + half, np.abs(Y) + half)  # farthest corner from the axis
-        inside = far <= self.drum_radius
-        if rp is not None:
-            near = np.hypot(np.maximum(np.abs(X) - half, 0), np.maximum(np.abs(Y) - half, 0))
-            inside &= near >= rp
-        if bulk is None:
-            vals = sf[inside & (sf > 0)]
-            if vals.size == 0:
-                raise AnalysisError("no solid inside the drum: cannot find the bulk solid fraction")
-            bulk = float(np.percentile(vals, 75))
-        else:
-            bulk = positive(bulk, "bulk")
-        level = threshold * bulk
-        cols = np.abs(c) < x_fraction * self.drum_radius
-        if rp is not None:
-            cols &= np.abs(c) >= rp + half
-        if not (math.isfinite(wall_clearance) and wall_clearance >= 0):
-            raise ConfigError(f"wall_clearance must be a number of cells >= 0, got {wall_clearance!r}")
-        xs, ys, x_wall, y_wall = [], [], [], []
-        for i in np.flatnonzero(cols):
-            prof = sf[i]
-            dense = np.flatnonzero(prof >= level)
-            if dense.size == 0:
-                continue
-            j = int(dense[-1])
-            if j + 1 >= self.n_cells:
-                continue
-            s0, s1 = prof[j], prof[j + 1]
-            y = c[j] + (s0 - level) / (s0 - s1) * self.cell_size
-            wall = math.sqrt(max(self.drum_radius**2 - c[i] ** 2, 0.0))
-            if min(wall - y, y + wall) < wall_clearance * self.cell_size:  # the upper wall, or the lower
-                x_wall.append(c[i])
-                y_wall.append(y)
-                continue
-            ys.append(y)
-            xs.append(c[i])
-        xs, ys = np.asarray(xs), np.asarray(ys)
-        if xs.size < max(2, int(min_columns)):
-            raise AnalysisError(
-                f"only {xs.size} columns show a free surface (need {max(2, int(min_columns))})"
-            )
-        slope, intercept = np.polyfit(xs, ys, 1)
-        resid = ys - (slope * xs + intercept)
-        return ReposeFit(
-            angle=float(np.degrees(np.arctan(slope))),
-            residual=float(np.sqrt(np.mean(resid**2))),
-            slope=float(slope),
-            intercept=float(intercept),
-            x=xs,
-            y_surface=ys,
-            bulk=bulk,
-            threshold=level,
-            x_wall=np.asarray(x_wall),
-            y_wall=np.asarray(y_wall),
-        )
+        column a thin bed only covers.
+
+    Raises
+    ------
+    ConfigError
+        For a threshold, x_fraction, bulk, pipe_radius or wall_clearance out of range.
+    AnalysisError
+        If fewer than ``min_columns`` columns remain, or the map holds no solid inside the drum.
+    """
+    sf = np.asarray(solid_fraction, dtype=float)
+    if not 0 < threshold < 1:
+        raise ConfigError(f"threshold must be in (0, 1), got {threshold!r}")
+    if not 0 < x_fraction <= 1:
+        raise ConfigError(f"x_fraction must be in (0, 1], got {x_fraction!r}")
+    if not (math.isfinite(wall_clearance) and wall_clearance >= 0):
+        raise ConfigError(f"wall_clearance must be a number of cells >= 0, got {wall_clearance!r}")
+    rp = None if pipe_radius is None else positive(pipe_radius, "pipe_radius")
+    c = np.asarray(centres, dtype=float)
+    if sf.shape != (c.size, c.size):
+        raise ConfigError(f"solid_fraction must be a square map of {c.size} x {c.size} cells, got shape {sf.shape}")
+    half = 0.5 * cell_size
+    if bulk is None:
+        bulk = _bulk_solid_fraction(sf, c, half, drum_radius, rp)
+    else:
+        bulk = positive(bulk, "bulk")
+    level = threshold * bulk
+    cols = np.abs(c) < x_fraction * drum_radius
+    if rp is not None:
+        cols &= np.abs(c) >= rp + half
+    xs, ys, x_wall, y_wall = [], [], [], []
+    for i in np.flatnonzero(cols):
+        y = _surface_height(sf[i], c, cell_size, level)
+        if y is None:
+            continue
+        wall = math.sqrt(max(drum_radius**2 - c[i] ** 2, 0.0))
+        if min(wall - y, y + wall) < wall_clearance * cell_size:  # the upper wall, or the lower
+            x_wall.append(c[i])
+            y_wall.append(y)
+            continue
+        ys.append(y)
+        xs.append(c[i])
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    if xs.size < max(2, int(min_columns)):
+        raise AnalysisError(f"only {xs.size} columns show a free surface (need {max(2, int(min_columns))})")
+    slope, intercept = np.polyfit(xs, ys, 1)
+    resid = ys - (slope * xs + intercept)
+    return ReposeFit(
+        angle=float(np.degrees(np.arctan(slope))),
+        residual=float(np.sqrt(np.mean(resid**2))),
+        slope=float(slope),
+        intercept=float(intercept),
+        x=xs,
+        y_surface=ys,
+        bulk=bulk,
+        threshold=level,
+        x_wall=np.asarray(x_wall),
+        y_wall=np.asarray(y_wall),
+    )
+
+
+def _bulk_solid_fraction(sf: np.ndarray, c: np.ndarray, half: float, drum_radius: float, rp: float | None) -> float:
+    """The 75th percentile of the solid fraction of the cells wholly inside the drum (and wholly
+    outside the pipe) that hold solid: the bed's, not the cut cells' at its walls."""
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    far = np.hypot(np.abs(X) + half, np.abs(Y) + half)  # farthest corner from the axis
+    inside = far <= drum_radius
+    if rp is not None:
+        near = np.hypot(np.maximum(np.abs(X) - half, 0), np.maximum(np.abs(Y) - half, 0))
+        inside &= near >= rp
+    vals = sf[inside & (sf > 0)]
+    if vals.size == 0:
+        raise AnalysisError("no solid inside the drum: cannot find the bulk solid fraction")
+    return float(np.percentile(vals, 75))
+
+
+def _surface_height(profile: np.ndarray, c: np.ndarray, cell_size: float, level: float) -> float | None:
+    """Where a column's solid fraction, read downwards, first reaches ``level`` (m); None for a
+    column with no cell at that level or whose topmost one is the grid's top row."""
+    dense = np.flatnonzero(profile >= level)
+    if dense.size == 0 or dense[-1] + 1 >= profile.size:
+        return None
+    j = int(dense[-1])
+    s0, s1 = profile[j], profile[j + 1]
+    return float(c[j] + (s0 - level) / (s0 - s1) * cell_size)
 
 
 def _disc_stencil(s: int) -> tuple[np.ndarray, np.ndarray]:
