@@ -42,8 +42,9 @@ MIN_COLUMNS = 5
 #: Default of ``AnalysisOptions.outline_threshold``: the outline's level, as a fraction of the bulk
 #: solid fraction. On the paper's drum (8 mm cells, 4 mm beads) 0.1 and 0.2 give surfaces that
 #: step by at most 17 and 26 mm between neighbouring columns on 14 runs of every pipe at 20-40
-#: rpm, where half the bulk steps by up to 155 mm; below the dense bed's top it moves the surface
-#: by under a bead (the angle by < 1 degree on a rolling bed, C0 20 rpm beta -0.5).
+#: rpm, where half the bulk steps by up to 155 mm. On a bed without a dilute stream it lies above
+#: the half-bulk surface by the saltating grains' layer and parallel to it (C0 20 rpm beta -0.5 at
+#: two seeds: 11 mm higher on average, the angle within 0.8 degree).
 OUTLINE_THRESHOLD = 0.1
 
 
