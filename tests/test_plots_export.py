@@ -146,6 +146,18 @@ def test_plot_section_map_quiver(tmp_path):
     assert_png(plots.save(ax.figure, tmp_path / "map.png"))
 
 
+def test_plot_section_map_draws_the_surfaces_it_is_given(tmp_path):
+    x = np.linspace(-0.1, 0.1, 9)
+    surfaces = {"surface (half the bulk): 40.0 deg": (x, 0.8 * x), "outline: 31.0 deg": (x, 0.6 * x + 0.01)}
+    ax = plots.plot_section_map(section_df(), 0.2, 0.02, surfaces=surfaces)
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert set(lines) == set(surfaces)
+    assert np.allclose(lines["outline: 31.0 deg"].get_ydata(), 0.6 * x + 0.01)
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == list(surfaces)
+    assert plots.plot_section_map(section_df(), 0.2, 0.02).get_legend() is None  # none asked, no legend
+    assert_png(plots.save(ax.figure, tmp_path / "surfaces.png"))
+
+
 def test_plot_section_map_stream(tmp_path):
     ax = plots.plot_section_map(section_df(drop_empty=True), 0.2, 0.04, kind="stream", colorbar=False)
     assert any(isinstance(c, LineCollection) for c in ax.collections)

@@ -738,6 +738,15 @@ def _title(run: dict[str, Any], call: RegimeCall | None) -> str:
             f"Rd/Rp {plots.ratio_label(run['ratio'])} -- {regime}")
 
 
+def _surfaces(r: RunAnalysis) -> dict[str, tuple[Any, Any]]:
+    """The free surfaces the section map shows: the repose fit's and the outline's, where there are."""
+    out = {}
+    for label, fit in (("surface (half the bulk)", r.repose), ("outline", r.outline)):
+        if fit and fit.get("angle") is not None:
+            out[f"{label}: {fit['angle']:.1f} deg"] = (fit["x"], fit["y_surface"])
+    return out
+
+
 def _write_figures(folder: Path, r: RunAnalysis, record: RunRecord) -> None:
     run = r.record["run"] if "run" in r.record else {}
     title = _title(run, r.regime)
@@ -745,7 +754,8 @@ def _write_figures(folder: Path, r: RunAnalysis, record: RunRecord) -> None:
     ax.figure.suptitle(title, fontsize="medium")
     plots.save(ax, folder / ANALYSIS_FILES["profile_png"])
     ax = plots.plot_section_map(r.section, float(record.inputs["geometry"]["drum_radius"]),
-                                float(record.derived.pipe_radius), min_count=SECTION_MIN_COUNT, title=title)
+                                float(record.derived.pipe_radius), min_count=SECTION_MIN_COUNT, title=title,
+                                surfaces=_surfaces(r))
     plots.save(ax, folder / ANALYSIS_FILES["section_png"])
     if r.renewal_summary.get("available"):
         ax = plots.plot_renewal(r.renewal, title=title)

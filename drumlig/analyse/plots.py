@@ -300,6 +300,7 @@ def plot_section_map(
     vmax: float | None = None,
     colorbar: bool = True,
     title: str | None = None,
+    surfaces: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
 ) -> Axes:
     """Velocity field in the drum cross-section coloured by speed, with the drum and pipe
     circles, equal aspect (paper Fig. 2 and Appendix A).
@@ -308,6 +309,8 @@ def plot_section_map(
     speed`` in m/s, ``count``). Cells with ``count < min_count`` are left out.
     ``kind="quiver"`` draws one arrow per cell (``normalize=True`` draws unit arrows, the speed
     then only in the colour); ``kind="stream"`` draws streamlines on the regular grid.
+    ``surfaces`` maps a legend label to the columns ``x`` and heights ``y`` (m) of a free surface
+    (the repose fit's, the outline's), drawn as points.
     """
     _need(section_df, ["x", "y", "vx", "vy", "speed", "count"], "section map")
     if kind not in ("quiver", "stream"):
@@ -359,6 +362,11 @@ def plot_section_map(
             ax.figure.colorbar(mappable, ax=ax, label="speed (m/s)", shrink=0.8)
     ax.add_patch(Circle((0.0, 0.0), drum_radius, fill=False, color="k", lw=1.5))
     ax.add_patch(Circle((0.0, 0.0), pipe_radius, fill=True, facecolor="0.8", edgecolor="k", lw=1.2))
+    for (label, (x, y)), marker, colour in zip((surfaces or {}).items(), "o^sv", ("C3", "C1", "C2", "C4")):
+        ax.plot(np.asarray(x, float), np.asarray(y, float), ls="none", marker=marker, ms=4, mfc="none",
+                mec=colour, label=label)
+    if surfaces:
+        ax.legend(loc="lower right", fontsize="small", frameon=True)
     lim = 1.05 * drum_radius
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
