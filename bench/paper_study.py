@@ -288,17 +288,30 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
         sec = pd.read_csv(section)
         layer = layer_of_map(sec, repose, rd, rd / ratio, omega)
         near = layer_of_map(sec, repose, rd, rd / ratio, omega, LayerOptions(offsets=near_offsets(ratio)))
-        outline = outline_of_map(sec, repose, rd, rd / ratio) or {}
-        on_outline = layer_of_map(sec, outline, rd, rd / ratio, omega)
     except (OSError, KeyError, ValueError, pd.errors.ParserError):  # ConfigError is a ValueError
         return None
     if layer is None or near is None:
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
             "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd),
-            "outline_angle": math.nan if outline.get("angle") is None else float(outline["angle"]),
+            **outline_row(run_dir, sec, repose, rd, ratio, omega)}
+
+
+def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float, ratio: float,
+                omega: float) -> dict[str, float]:
+    """The outline of the flow's columns of a layer row (:func:`drumlig.analyse.surface.outline_of_map`
+    at its default threshold, on the analysis's own section cell): its angle, the reach on its
+    line, its far-span shape; NaN where the map gives none, without failing the row."""
+    resolved = (_read_json(run_dir / "analysis" / "options.json") or {}).get("resolved", {})
+    cell = resolved.get("section_cell")
+    try:
+        outline = outline_of_map(section, repose, rd, rd / ratio, cell_size=cell if isinstance(cell, float) else None) or {}
+        on_outline = layer_of_map(section, outline, rd, rd / ratio, omega)
+    except (KeyError, ValueError):  # ConfigError is a ValueError
+        outline, on_outline = {}, None
+    return {"outline_angle": math.nan if outline.get("angle") is None else float(outline["angle"]),
             "reach_outline": on_outline.reach if on_outline is not None else math.nan,
-            **surface_far(sec, outline, rd, "outline")}
+            **surface_far(section, outline, rd, "outline")}
 
 
 #: The fewest far-span columns :func:`surface_far` needs on each side of the axis.
@@ -919,8 +932,9 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
 
 
 #: The largest step (m) between neighbouring columns of the outline a curving claim keeps: three
-#: section cells. On the 14 run folders measured the outline's far-span steps are 5-17 mm (slope
-#: included); the half-bulk surface's detection jumps are 99-155 mm.
+#: section cells, set after measuring the outline's far-span steps on the 14 run folders of
+#: 2026-12-25 (5-17 mm, slope included; no run is left out at this limit), where the half-bulk
+#: surface's steps under a dilute stream are 99-155 mm.
 OUTLINE_MAX_STEP = 0.024
 
 

@@ -513,11 +513,20 @@ def test_the_outline_is_read_off_the_stored_map_and_keys_no_cache(real, capsys, 
     assert row["angle_of_repose"] > row["outline_angle"] + 3 and row["outline_step"] < 2 * cell < row["surface_step"]
     _echo_run(known)
     assert f"outline of the flow (at 0.1 of the bulk): {row['outline_angle']:.1f} deg" in capsys.readouterr().out
-    # another threshold: a cache hit, the summary follows it, options.json records it
+    labels = list(analysis._surfaces(known))  # what the section map draws
+    assert labels == [f"surface, half the bulk: {row['angle_of_repose']:.1f} deg",
+                      f"outline, 0.1 of the bulk: {row['outline_angle']:.1f} deg"]
+    # another threshold: a cache hit, the summary follows it, options.json records it, the map is redrawn
     n = len(count_compute)
+    figure, record = real / "analysis" / "section_map.png", real / "analysis" / "options.json"
+    drawn = figure.stat().st_mtime_ns
     other = analyse_run(real, AnalysisOptions(outline_threshold=0.3))
     assert other.from_cache and len(count_compute) == n and "outline_threshold" not in other.record["resolved"]
-    assert json.loads((real / "analysis" / "options.json").read_text())["options"]["outline_threshold"] == 0.3
+    assert json.loads(record.read_text())["options"]["outline_threshold"] == 0.3
+    assert figure.stat().st_mtime_ns > drawn
+    written, drawn = record.stat().st_mtime_ns, figure.stat().st_mtime_ns
+    assert analyse_run(real, AnalysisOptions(outline_threshold=0.3)).from_cache  # the same again: nothing rewritten
+    assert record.stat().st_mtime_ns == written and figure.stat().st_mtime_ns == drawn
     at_bed = dataclasses.replace(known, options=other.options).summary()
     assert at_bed["outline_angle"] > row["outline_angle"] + 3  # 0.3 of the bulk is under the 0.2 stream
     for bad in (0, 1.0, True, "0.1"):

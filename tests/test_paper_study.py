@@ -634,10 +634,12 @@ def test_collect_keeps_the_record_of_runs_whose_folders_are_gone(tmp_path):
     assert len(todo) == 109 and ("C2", 40.0, 0.5) not in left and ("C2", 10.0, 0.5) in left
 
 
-def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008, omega=2 * math.pi / 3):
+def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008, omega=2 * math.pi / 3, solid=None):
     """A section map of a bed turning with the drum (20 rpm, as the reference scene) under the
     surface y = slope x + intercept, with a flowing layer whose downhill velocity relative to the
-    rotation falls linearly from 0.5 m/s to zero at ``depth``; and the surface fit."""
+    rotation falls linearly from 0.5 m/s to zero at ``depth``; and the surface fit. ``solid``: the
+    bed's solid fraction under the surface, given a column of it and a bulk in the fit (None:
+    neither, as in maps collected before the outline; "bulk only": the fit's bulk, no column)."""
     from drumlig.analyse.layer import surface_frame
     c = np.arange(-0.2 + cell / 2, 0.2, cell)
     x, y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
@@ -646,21 +648,25 @@ def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008, omega=2 * ma
     inside = (z >= -cell) & (np.hypot(x, y) < 0.2)
     rel = 0.5 * np.clip(1 - z / depth, 0, None)
     vx, vy = np.where(inside, -omega * y + rel * t[0], np.nan), np.where(inside, omega * x + rel * t[1], np.nan)
-    pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy}).to_csv(run / "analysis" / "section.csv", index=False)
-    (run / "analysis" / "repose.json").write_text(f'{{"angle": 45.0, "slope": {slope}, "intercept": {intercept}}}')
+    table = pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy})
+    if isinstance(solid, float):
+        table["solid_fraction"] = np.where((z >= 0) & (np.hypot(x, y) < 0.2), solid, 0.0)
+    table.to_csv(run / "analysis" / "section.csv", index=False)
+    bulk = "" if solid is None else f', "bulk": {0.6 if solid == "bulk only" else solid}'
+    (run / "analysis" / "repose.json").write_text(f'{{"angle": 45.0, "slope": {slope}, "intercept": {intercept}{bulk}}}')
 
 
 def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path):
     src = ROOT / "docs" / "results" / "C2_rpm20_b0.50"
     out, first, second = tmp_path / "out", tmp_path / "first", tmp_path / "second"
     _fake_run(first, "C2_fr0.089_b2.00", src, 100.0)
-    _add_section(first / "C2_fr0.089_b2.00", 0.07)
+    _add_section(first / "C2_fr0.089_b2.00", 0.07, solid="bulk only")  # no outline, the row stays
     _fake_run(first, "C2_fr0.089_b1.00", src, 100.0)  # no section map: no layer row
     pd.DataFrame([row(run="C2_fr0.089_b2.00", beta=2.0), row(run="C2_fr0.089_b1.00", beta=1.0)]).drop(
         columns=["seed"]).to_csv(first / "summary.csv", index=False)
     assert ps.collect(first, out)["layers"] == 1
     _fake_run(second, "C2_fr0.089_b3.00", src, 100.0)
-    _add_section(second / "C2_fr0.089_b3.00", 0.03)
+    _add_section(second / "C2_fr0.089_b3.00", 0.03, solid=0.6)
     pd.DataFrame([row(run="C2_fr0.089_b3.00", beta=3.0, regime="MU")]).drop(columns=["seed"]).to_csv(
         second / "summary.csv", index=False)
     assert ps.collect(second, out)["layers"] == 2
@@ -683,6 +689,14 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert ps.near_offsets(10.0) == (-0.15, 0.15)
     assert got.loc["C2_fr0.089_b3.00", "reach_near"] == pytest.approx(got.loc["C2_fr0.089_b3.00", "reach"], rel=0.03)
     assert "read at the pipe" in text and text.count("2 of 2 calls as the depths predict") == 2
+    # the outline of the flow: the bed's top, on the 45-degree surface (a cell's interpolation), and
+    # the reach on its line close to the fit's; the map without a solid fraction has none
+    b3, b2 = got.loc["C2_fr0.089_b3.00"], got.loc["C2_fr0.089_b2.00"]
+    assert b3["outline_angle"] == pytest.approx(45.0, abs=1.5) and b3["reach_outline"] == pytest.approx(b3["reach"], rel=0.1)
+    assert b3["outline_rms_far"] < 0.004 and b3["outline_columns_far"] >= 5 and b3["outline_step_far"] < 0.016
+    assert math.isnan(b2["outline_angle"]) and math.isnan(b2["reach_outline"]) and math.isnan(b2["outline_rms_far"])
+    assert "1 of 1 calls as the depths predict" in text.split("on the outline")[1]
+    assert f"| {b3['outline_angle']:.1f}, {b3['reach_outline']:.2f}, {1e3 * b3['outline_rms_far']:.1f} [" in text
     fig = ps.fig_layer([("The campaign", study)], tmp_path / "figs")
     assert [f.suffix for f in fig.files] == [".png", ".pdf"] and all(f.stat().st_size > 0 for f in fig.files)
     ax = fig.fig.axes[0]

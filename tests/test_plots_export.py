@@ -155,6 +155,8 @@ def test_plot_section_map_draws_the_surfaces_it_is_given(tmp_path):
     assert np.allclose(lines["outline: 31.0 deg"].get_ydata(), 0.6 * x + 0.01)
     assert [t.get_text() for t in ax.get_legend().get_texts()] == list(surfaces)
     assert plots.plot_section_map(section_df(), 0.2, 0.02).get_legend() is None  # none asked, no legend
+    with pytest.raises(ConfigError, match="at most 4 surfaces"):
+        plots.plot_section_map(section_df(), 0.2, 0.02, surfaces={f"s{i}": (x, x) for i in range(5)})
     assert_png(plots.save(ax.figure, tmp_path / "surfaces.png"))
 
 

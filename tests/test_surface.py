@@ -117,7 +117,7 @@ def test_a_section_table_gives_back_its_grid_exactly(tmp_path):
     df.sample(frac=1.0, random_state=3).to_csv(tmp_path / "section.csv", index=False)  # rows in any order
     grid, centres, cell = solid_fraction_grid(pd.read_csv(tmp_path / "section.csv"))
     assert np.array_equal(grid, sf) and np.array_equal(centres, c) and cell == CELL
-    # the same columns as the map it was written from, a pipe's edge falling on a column's centre included
+    # the same columns as the map it was written from, the pipe's shadow edge falling on a column's centre
     a, b = (fit_free_surface(g, cc, CELL, RD, RP) for g, cc in ((sf, c), (grid, centres)))
     assert np.array_equal(a.x, b.x) and np.array_equal(a.y_surface, b.y_surface) and a.bulk == b.bulk
     assert np.any(np.isclose(np.abs(a.x), RP + CELL / 2))
@@ -125,6 +125,29 @@ def test_a_section_table_gives_back_its_grid_exactly(tmp_path):
 
     with pytest.raises(AnalysisError, match="not a square grid"):
         solid_fraction_grid(df.iloc[:-1])
+    with pytest.raises(AnalysisError, match="not a square grid"):
+        solid_fraction_grid(df.assign(y=df["y"] + 1e-3))  # y centres not x's
+    with pytest.raises(AnalysisError, match="1 cell"):
+        solid_fraction_grid(df.assign(solid_fraction=df["solid_fraction"].where(df.index != 7)))
+
+
+def test_the_outline_at_half_the_bulk_is_the_repose_surface_on_any_cell(tmp_path):
+    # a cell that is no round number (2 r_mean of 2.12 mm beads), the pipe's shadow edge on a column's
+    # centre: given the analysis's cell, a map read back from its file keeps the fit's columns exactly
+    from drumlig.analyse.fields.section import SectionField, fit_free_surface
+    from drumlig.analyse.surface import outline_of_map
+
+    cell = 2 * 0.00212  # one where the centres' mean spacing differs from the cell in its last bit
+    field = SectionField(RD, cell, (0.0, 0.1))
+    c = field.centres
+    rp = float(c[c > 0.03][0]) - cell / 2  # the pipe's radius plus half a cell is a column's centre
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    sf = np.where((Y < 0.6 * X + 0.02) & (np.hypot(X, Y) < RD) & (np.hypot(X, Y) > rp), 0.6, 0.0)
+    repose = fit_free_surface(sf, c, cell, RD, rp).as_dict()
+    pd.DataFrame({"x": X.ravel(), "y": Y.ravel(), "solid_fraction": sf.ravel()}).to_csv(tmp_path / "s.csv", index=False)
+    again = outline_of_map(pd.read_csv(tmp_path / "s.csv"), repose, RD, rp, threshold=0.5, cell_size=cell)
+    assert np.array_equal(again["x"], repose["x"]) and np.array_equal(again["y_surface"], repose["y_surface"])
+    assert again["angle"] == repose["angle"]
 
 
 def test_the_outline_follows_a_dilute_stream_the_half_bulk_surface_drops_under():

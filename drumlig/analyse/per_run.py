@@ -172,10 +172,11 @@ class RunAnalysis:
         run = self.record.get("run", {})
         if not all(isinstance(run.get(k), (int, float)) for k in ("drum_radius", "pipe_radius")):
             return None
+        cell = self.record.get("resolved", {}).get("section_cell")
         try:
             return outline_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
-                                  self.options.outline_threshold)
-        except (KeyError, ValueError, AnalysisError):
+                                  self.options.outline_threshold, cell if isinstance(cell, float) else None)
+        except (KeyError, TypeError, ValueError, AnalysisError):
             return None
 
     @property
@@ -534,7 +535,8 @@ def analyse_run(
     if not force:
         hit = _cached(run_dir, opts, key)
         if hit is not None:
-            _record_layer_options(hit)
+            if _record_unkeyed_options(hit):
+                _write_section_map(hit.folder, hit, record)  # it draws the outline
             hit.record["run"].setdefault("fidelity", record.fidelity)  # analysed before it was recorded
             if paraview and not (hit.folder / SERIES_DIR / PVD_FILE).is_file():
                 series.export_series(run_dir, skip_bad=bool(resolved.get("skip_bad_frames", False)))
@@ -546,16 +548,19 @@ def analyse_run(
     return result
 
 
-def _record_layer_options(hit: RunAnalysis) -> None:
+def _record_unkeyed_options(hit: RunAnalysis) -> bool:
     """Write the layer and outline options of a cache hit into its ``options.json`` when they
     differ from the stored ones: they key no cache (both are read off the stored map), but the
-    record must say what the summary's ``layer_*`` and ``outline_*`` columns used."""
+    record must say what the summary's ``layer_*`` and ``outline_*`` columns used. True when the
+    outline's threshold changed (the section map's figure shows the outline)."""
     asked = {"layer": plain(hit.options.layer.as_dict()), "outline_threshold": float(hit.options.outline_threshold)}
     stored = hit.record.get("options", {})
     if all(stored.get(k) == v for k, v in asked.items()):
-        return
+        return False
+    outline_changed = stored.get("outline_threshold") != asked["outline_threshold"]
     hit.record.setdefault("options", {}).update(asked)
     write_atomic(hit.folder / ANALYSIS_FILES["options"], json.dumps(plain(hit.record), indent=1, sort_keys=True))
+    return outline_changed
 
 
 class _KeptFrames(_FramePass):
@@ -739,12 +744,22 @@ def _title(run: dict[str, Any], call: RegimeCall | None) -> str:
 
 
 def _surfaces(r: RunAnalysis) -> dict[str, tuple[Any, Any]]:
-    """The free surfaces the section map shows: the repose fit's and the outline's, where there are."""
+    """The free surfaces the section map shows, by legend label: the repose fit's and the
+    outline's, where there are."""
     out = {}
-    for label, fit in (("surface (half the bulk)", r.repose), ("outline", r.outline)):
-        if fit and fit.get("angle") is not None:
+    outline = r.outline or {}
+    for label, fit in (("surface, half the bulk", r.repose),
+                       (f"outline, {outline.get('threshold_fraction', 0):g} of the bulk", outline)):
+        if fit and fit.get("angle") is not None and math.isfinite(fit["angle"]):
             out[f"{label}: {fit['angle']:.1f} deg"] = (fit["x"], fit["y_surface"])
     return out
+
+
+def _write_section_map(folder: Path, r: RunAnalysis, record: RunRecord) -> None:
+    ax = plots.plot_section_map(r.section, float(record.inputs["geometry"]["drum_radius"]),
+                                float(record.derived.pipe_radius), min_count=SECTION_MIN_COUNT,
+                                title=_title(r.record.get("run", {}), r.regime), surfaces=_surfaces(r))
+    plots.save(ax, folder / ANALYSIS_FILES["section_png"])
 
 
 def _write_figures(folder: Path, r: RunAnalysis, record: RunRecord) -> None:
@@ -753,10 +768,7 @@ def _write_figures(folder: Path, r: RunAnalysis, record: RunRecord) -> None:
     ax = plots.plot_ring_profiles(r.profile, zones=r.zones)
     ax.figure.suptitle(title, fontsize="medium")
     plots.save(ax, folder / ANALYSIS_FILES["profile_png"])
-    ax = plots.plot_section_map(r.section, float(record.inputs["geometry"]["drum_radius"]),
-                                float(record.derived.pipe_radius), min_count=SECTION_MIN_COUNT, title=title,
-                                surfaces=_surfaces(r))
-    plots.save(ax, folder / ANALYSIS_FILES["section_png"])
+    _write_section_map(folder, r, record)
     if r.renewal_summary.get("available"):
         ax = plots.plot_renewal(r.renewal, title=title)
     else:  # a figure that says why, so that every run has the file

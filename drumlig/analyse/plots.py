@@ -317,6 +317,8 @@ def plot_section_map(
         raise ConfigError(f"kind must be 'quiver' or 'stream', got {kind!r}")
     if not (drum_radius > 0 and 0 < pipe_radius < drum_radius):
         raise ConfigError(f"need 0 < pipe_radius < drum_radius, got {pipe_radius!r}, {drum_radius!r}")
+    if surfaces and len(surfaces) > len(_SURFACE_STYLES):
+        raise ConfigError(f"at most {len(_SURFACE_STYLES)} surfaces are drawn, got {len(surfaces)}")
     ax = _axes(ax, (6.0, 6.0))
     occupied = section_df[section_df["count"].to_numpy(float) >= min_count]
     occupied = occupied[np.isfinite(occupied[["vx", "vy", "speed"]].to_numpy(float)).all(axis=1)]
@@ -362,7 +364,7 @@ def plot_section_map(
             ax.figure.colorbar(mappable, ax=ax, label="speed (m/s)", shrink=0.8)
     ax.add_patch(Circle((0.0, 0.0), drum_radius, fill=False, color="k", lw=1.5))
     ax.add_patch(Circle((0.0, 0.0), pipe_radius, fill=True, facecolor="0.8", edgecolor="k", lw=1.2))
-    for (label, (x, y)), marker, colour in zip((surfaces or {}).items(), "o^sv", ("C3", "C1", "C2", "C4")):
+    for (label, (x, y)), (marker, colour) in zip((surfaces or {}).items(), _SURFACE_STYLES):
         ax.plot(np.asarray(x, float), np.asarray(y, float), ls="none", marker=marker, ms=4, mfc="none",
                 mec=colour, label=label)
     if surfaces:
@@ -376,6 +378,10 @@ def plot_section_map(
     if title:
         ax.set_title(title)
     return ax
+
+
+#: Marker and colour of each free surface :func:`plot_section_map` draws, in order.
+_SURFACE_STYLES = (("o", "C3"), ("^", "C1"), ("s", "C2"), ("v", "C4"))
 
 
 def plot_section_panel(

@@ -44,7 +44,7 @@ MIN_COLUMNS = 5
 #: step by at most 17 and 26 mm between neighbouring columns on 14 runs of every pipe at 20-40
 #: rpm, where half the bulk steps by up to 155 mm. On a bed without a dilute stream it lies above
 #: the half-bulk surface by the saltating grains' layer and parallel to it (C0 20 rpm beta -0.5 at
-#: two seeds: 11 mm higher on average, the angle within 0.8 degree).
+#: two seeds: 11 mm higher on average, the angle within 0.9 degree).
 OUTLINE_THRESHOLD = 0.1
 
 
@@ -146,12 +146,28 @@ def shape_of_repose(repose: dict, min_abs_x: float = 0.0) -> SurfaceShape | None
 
 
 def outline_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe_radius: float,
-                   threshold: float = OUTLINE_THRESHOLD) -> dict | None:
+                   threshold: float = OUTLINE_THRESHOLD, cell_size: float | None = None) -> dict | None:
     """The outline of the flow: the free surface at ``threshold`` of the bulk solid fraction.
 
-    Read off the section map (``section.csv``) with the repose fit's bulk solid fraction and wall
-    clearance (``repose.json``), on the same columns, so that the two surfaces differ only by
-    their level (:func:`drumlig.analyse.fields.section.fit_free_surface`).
+    Read off the section map with the repose fit's bulk solid fraction and wall clearance, from
+    the same candidate columns (:func:`drumlig.analyse.fields.section.fit_free_surface`), so that
+    the two surfaces differ only by their level; the wall test may keep fewer columns at the
+    outline's, higher, level.
+
+    Parameters
+    ----------
+    section : DataFrame
+        The section map, ``section.csv`` (:meth:`~drumlig.analyse.fields.section.SectionField.to_dataframe`).
+    repose : dict
+        The repose fit, ``repose.json`` (its ``bulk`` and ``wall_clearance``).
+    drum_radius, pipe_radius : float
+        Rd and Rp (m).
+    threshold : float
+        The outline's level as a fraction of the bulk solid fraction, in (0, 1).
+    cell_size : float, optional
+        The map's cell edge (m; the analysis's ``resolved.section_cell``). Default: the spacing of
+        the table's centres, which may differ in its last bits and so move a column that lies
+        on the pipe's shadow edge.
 
     Returns
     -------
@@ -159,7 +175,15 @@ def outline_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe
         Keyed as ``repose.json`` (``angle`` deg, ``slope``, ``intercept`` m, ``x``, ``y_surface``
         m, ...) plus ``threshold_fraction``, so :func:`shape_of_repose` and
         :func:`drumlig.analyse.layer.layer_of_map` read it; ``angle`` None and an ``error`` when
-        too few columns show it. None without a repose fit (no bulk to scale by).
+        the map is no square grid of finite cells or too few columns show the outline. None
+        without a repose fit (no bulk to scale by).
+
+    Raises
+    ------
+    ConfigError
+        For a threshold outside (0, 1).
+    KeyError
+        For a table without the ``x``, ``y`` or ``solid_fraction`` column.
     """
     if not 0 < threshold < 1:
         raise ConfigError(f"outline_threshold must lie strictly between 0 and 1 (a fraction of the bulk), got {threshold!r}")
@@ -168,8 +192,8 @@ def outline_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe
     clearance = float(repose.get("wall_clearance", 1.0))
     try:
         sf, centres, cell = solid_fraction_grid(section)
-        fit = fit_free_surface(sf, centres, cell, drum_radius, pipe_radius, threshold=threshold, bulk=float(repose["bulk"]),
-                               wall_clearance=clearance)
+        fit = fit_free_surface(sf, centres, cell if cell_size is None else cell_size, drum_radius, pipe_radius,
+                               threshold=threshold, bulk=float(repose["bulk"]), wall_clearance=clearance)
     except AnalysisError as exc:
         return {"angle": None, "error": str(exc), "threshold_fraction": threshold}
     return {**fit.as_dict(), "wall_clearance": clearance, "threshold_fraction": threshold}

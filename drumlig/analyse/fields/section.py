@@ -365,22 +365,27 @@ def solid_fraction_grid(section: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, 
     centres : ndarray, shape (n,)
         Cell centres along x and along y (m), as the table holds them.
     cell_size : float
-        The cell edge (m), rounded to the picometre so that a map read back from its file places
-        the same columns as the map it was written from (a pipe's edge can fall on a column's).
+        The cell edge (m), the mean spacing of the centres. It may differ from the cell the map was
+        made with in its last bits, enough to move a column across a pipe's shadow edge when that
+        edge falls on a cell's: pass the exact one to :func:`fit_free_surface` when it is known.
 
     Raises
     ------
     AnalysisError
-        If the table is not a square grid of equally spaced cells.
+        If the table is not a square grid of equally spaced cells, the same along x and y, or a
+        cell's solid fraction is not a finite number.
     """
     xs, ys = np.unique(section["x"].to_numpy(float)), np.unique(section["y"].to_numpy(float))
     n = xs.size
     steps = np.diff(xs)
-    if n < 2 or ys.size != n or len(section) != n * n or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+    if (n < 2 or not np.array_equal(xs, ys) or len(section) != n * n
+            or not np.allclose(steps, steps[0], rtol=1e-6, atol=0)):
         raise AnalysisError(f"section map is not a square grid of equal cells ({len(section)} rows, "
                             f"{xs.size} x and {ys.size} y values)")
-    grid = section.pivot(index="x", columns="y", values="solid_fraction").reindex(index=xs, columns=ys)
-    return grid.to_numpy(float), xs, round(float(steps.mean()), 12)
+    grid = section.pivot(index="x", columns="y", values="solid_fraction").reindex(index=xs, columns=ys).to_numpy(float)
+    if not np.isfinite(grid).all():
+        raise AnalysisError(f"section map has {int((~np.isfinite(grid)).sum())} cell(s) without a finite solid fraction")
+    return grid, xs, float(steps.mean())
 
 
 def fit_free_surface(
