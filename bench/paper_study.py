@@ -55,7 +55,7 @@ import pandas as pd
 
 from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, LayerOptions, layer_of_map
 from drumlig.analyse.regime import RegimeOptions, classify
-from drumlig.analyse.surface import outline_of_map, shape_of_repose
+from drumlig.analyse.surface import outline_gap, outline_of_map, shape_of_repose
 from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
 from drumlig.render.fidelity import get_fidelity
@@ -271,7 +271,7 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
 LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_depth", "zero_depth_min",
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
                  "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
-                 "surface_bow_far", "surface_columns_far", "surface_step_far", "outline_angle", "reach_outline",
+                 "surface_bow_far", "surface_columns_far", "surface_step_far", "outline_angle", "outline_gap", "reach_outline",
                  "outline_rms_far", "outline_s_far", "outline_bow_far", "outline_columns_far", "outline_step_far"]
 
 
@@ -310,6 +310,7 @@ def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd
     except (KeyError, ValueError):  # ConfigError is a ValueError
         outline, on_outline = {}, None
     return {"outline_angle": math.nan if outline.get("angle") is None else float(outline["angle"]),
+            "outline_gap": outline_gap(outline, repose),
             "reach_outline": on_outline.reach if on_outline is not None else math.nan,
             **surface_far(section, outline, rd, "outline")}
 

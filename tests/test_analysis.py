@@ -511,6 +511,7 @@ def test_the_outline_is_read_off_the_stored_map_and_keys_no_cache(real, capsys, 
     row = known.summary()
     assert row["outline_angle"] == pytest.approx(math.degrees(math.atan(0.6)), abs=1.0)  # a cell's interpolation
     assert row["angle_of_repose"] > row["outline_angle"] + 3 and row["outline_step"] < 2 * cell < row["surface_step"]
+    assert row["outline_gap"] == pytest.approx(0.05, abs=cell)  # the stream's depth over the bed
     _echo_run(known)
     assert f"outline of the flow (at 0.1 of the bulk): {row['outline_angle']:.1f} deg" in capsys.readouterr().out
     labels = list(analysis._surfaces(known))  # what the section map draws

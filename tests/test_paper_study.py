@@ -694,6 +694,7 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     b3, b2 = got.loc["C2_fr0.089_b3.00"], got.loc["C2_fr0.089_b2.00"]
     assert b3["outline_angle"] == pytest.approx(45.0, abs=1.5) and b3["reach_outline"] == pytest.approx(b3["reach"], rel=0.1)
     assert b3["outline_rms_far"] < 0.004 and b3["outline_columns_far"] >= 5 and b3["outline_step_far"] < 0.016
+    assert math.isnan(b3["outline_gap"])  # the synthetic fit records no surface heights to compare
     assert math.isnan(b2["outline_angle"]) and math.isnan(b2["reach_outline"]) and math.isnan(b2["outline_rms_far"])
     assert "1 of 1 calls as the depths predict" in text.split("on the outline")[1]
     assert f"| {b3['outline_angle']:.1f}, {b3['reach_outline']:.2f}, {1e3 * b3['outline_rms_far']:.1f} [" in text

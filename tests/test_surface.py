@@ -170,6 +170,12 @@ def test_the_outline_follows_a_dilute_stream_the_half_bulk_surface_drops_under()
     # at half the bulk the outline is the repose fit's surface again
     same = outline_of_map(df, repose, RD, RP, threshold=0.5)
     assert np.array_equal(same["y_surface"], repose["y_surface"])
+    # the gap between the two: the stream's 80 mm (within a cell) here, nothing at half the bulk
+    from drumlig.analyse.surface import outline_gap
+
+    assert outline_gap(outline, repose) == pytest.approx(0.08, abs=CELL)
+    assert outline_gap(same, repose) == 0.0
+    assert math.isnan(outline_gap(None, repose)) and math.isnan(outline_gap(outline, {"angle": None}))
 
 
 def test_the_outline_needs_a_repose_fit_and_a_fraction():

@@ -69,7 +69,7 @@ from drumlig.analyse.regime import (
     summary_record,
     zone_metrics,
 )
-from drumlig.analyse.surface import SurfaceShape, outline_of_map, shape_of_repose
+from drumlig.analyse.surface import SurfaceShape, outline_gap, outline_of_map, shape_of_repose
 from drumlig.dump import FrameIndex
 from drumlig.errors import AnalysisError, ConfigError
 from drumlig.files import plain, recover_folder, swap_folder, write_atomic
@@ -220,7 +220,7 @@ class RunAnalysis:
                 "rev_agreement": _num(ev.get("rev_agreement")),
                 "angle_of_repose": _num(self.repose.get("angle")),
                 **_surface_row(self.surface),
-                **_outline_row(self.outline),
+                **_outline_row(self.outline, self.repose),
                 "n_revolutions": self.n_revolutions,
                 "n_frames": self.n_frames,
                 "voxel_size": self.record["resolved"]["voxel_size"],
@@ -249,14 +249,16 @@ def _surface_row(shape: SurfaceShape | None) -> dict[str, float]:
     return dict(zip(keys, (shape.bow, shape.s, shape.residual, shape.largest_step)))
 
 
-def _outline_row(outline: dict[str, Any] | None) -> dict[str, float]:
-    """The outline columns of a summary row: its angle (deg) and, as the surface columns, its
-    shape (m); NaN without an outline."""
+def _outline_row(outline: dict[str, Any] | None, repose: dict[str, Any]) -> dict[str, float]:
+    """The outline columns of a summary row: its angle (deg), as the surface columns its shape
+    (m), and its gap over the repose fit's surface (m, :func:`drumlig.analyse.surface.outline_gap`);
+    NaN without an outline."""
     shape = shape_of_repose(outline) if outline else None
     row = {"outline_angle": _num(outline.get("angle")) if outline else math.nan}
     surface = _surface_row(shape)
     for key in ("bow", "s", "residual", "step"):
         row[f"outline_{key}"] = surface[f"surface_{key}"]
+    row["outline_gap"] = outline_gap(outline, repose)
     return row
 
 

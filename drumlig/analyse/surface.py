@@ -197,3 +197,16 @@ def outline_of_map(section: pd.DataFrame, repose: dict, drum_radius: float, pipe
     except AnalysisError as exc:
         return {"angle": None, "error": str(exc), "threshold_fraction": threshold}
     return {**fit.as_dict(), "wall_clearance": clearance, "threshold_fraction": threshold}
+
+
+def outline_gap(outline: dict | None, repose: dict | None) -> float:
+    """The largest height (m) by which the outline lies above the repose fit's surface, over the
+    columns both have: a few saltating grains' worth (under 20 mm on the paper's drum) over a dense
+    surface, the depth of the stream where the half-bulk surface is the bed under it (100 mm and
+    more), whether or not its heights step between neighbours. NaN without both."""
+    if not all(fit and fit.get("angle") is not None and "x" in fit and "y_surface" in fit for fit in (outline, repose)):
+        return math.nan
+    top = dict(zip(np.round(np.asarray(outline["x"], float), 9), np.asarray(outline["y_surface"], float)))
+    gaps = [top[x] - y for x, y in zip(np.round(np.asarray(repose["x"], float), 9), np.asarray(repose["y_surface"], float))
+            if x in top]
+    return float(max(gaps)) if gaps else math.nan
