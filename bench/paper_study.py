@@ -932,11 +932,13 @@ def _trend_claim(key, section, text, figure, pts, x, y, by, expect, xname, test_
     return Claim(key, section, text, figure, f"{t.call}: {t.text(unit)}", verdict, test)
 
 
-#: The largest step (m) between neighbouring columns of the outline a curving claim keeps: three
-#: section cells, set after measuring the outline's far-span steps on the 14 run folders of
-#: 2026-12-25 (5-17 mm, slope included; no run is left out at this limit), where the half-bulk
-#: surface's steps under a dilute stream are 99-155 mm.
-OUTLINE_MAX_STEP = 0.024
+#: The largest step (m) between neighbouring columns of the outline a curving claim keeps: five
+#: section cells, set after measuring on the 17 run folders of 2026-12-25. The outline's far-span
+#: steps are 5-17 mm, slope included, but for C1 10 rpm beta 1's 27 mm, where the stream's end
+#: falls to the bed by the wall (a surface, seen on its section map); the half-bulk surface's
+#: detection jumps are 52-155 mm. The limit lies between the two, to catch a jump of the outline
+#: should a stream ever be too dilute for it.
+OUTLINE_MAX_STEP = 0.040
 
 
 def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:

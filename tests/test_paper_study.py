@@ -823,7 +823,7 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     layers["outline_step_far"] = np.where(layers["run"].str.startswith("C1_rpm10"), 0.05, 0.004)
     layers.to_csv(tmp_path / ps.LAYER_FILE, index=False)
     c = verdict(study_of(rows, tmp_path), "curvy_fr")
-    assert "9 of 11 runs have it" in c.test and "left out, 1 whose outline steps by more than 24 mm" in c.test
+    assert "9 of 11 runs have it" in c.test and "left out, 1 whose outline steps by more than 40 mm" in c.test
     assert "6 points in 2 series" in c.measured and "C1 beta 1" not in c.measured  # C1 is left with 2 speeds
     assert "C1_rpm10_b1.00" in c.test
     # flat in Fr does not hold; a record without the column cannot tell
