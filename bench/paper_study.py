@@ -119,11 +119,17 @@ def plan_points() -> list[dict[str, Any]]:
 
 
 def _toml_value(v: Any) -> str:
+    if isinstance(v, dict):  # a nested section, e.g. particles.material
+        return _inline_table(v)
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
         return repr(float(v)) if isinstance(v, float) else str(v)
     return json.dumps(str(v))
+
+
+def _inline_table(values: dict[str, Any]) -> str:
+    return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in values.items()) + " }"
 
 
 def grid_toml(tables: Sequence[dict[str, Any]], header: str) -> str:
@@ -136,8 +142,7 @@ def grid_toml(tables: Sequence[dict[str, Any]], header: str) -> str:
         for section, values in t.items():
             if section == "name":
                 continue
-            inner = ", ".join(f"{k} = {_toml_value(v)}" for k, v in values.items())
-            lines.append(f"{section} = {{ {inner} }}")
+            lines.append(f"{section} = {_inline_table(values)}")
         lines.append("")
     return "\n".join(lines)
 
@@ -1865,6 +1870,9 @@ CAUSES: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "length": ("half the paper's drum length (0.08 m, end plates) instead of 0.16 m", {"geometry": {"drum_length": 0.08}}),
     "rolling01": ("rolling resistance 0.1 (the draft's) instead of none (the paper's)",
                   {"numerics": {"rolling_friction": 0.1}}),
+    "fricangle": ("the paper's friction values read as Yade friction angles in radians (Yade's FrictMat.frictionAngle "
+                  "is one): contact coefficients tan 0.7 = 0.842 for glass and tan 0.8 = 1.030 for the wall, instead of "
+                  "0.7 and 0.8", {"particles": {"material": {"friction": 0.8423}}, "wall": {"friction": 1.0296}}),
     "fr": ("the Froude numbers the paper's Figs. 7-9 quote (0.134, 0.274) instead of the grid's", {}),
 }
 CAUSE_CONFIGS = ("C1", "C2")

@@ -330,6 +330,20 @@ def test_committed_causes_file_is_the_plan():
     assert {p.name.split("_")[0] for p in pts} == {f"cause-{c}" for c in ps.CAUSES}
 
 
+def test_grid_file_keeps_a_nested_section(tmp_path):
+    """The friction-angle cause sets particles.material.friction: a nested table must reach the
+    rendered scene, not a string of its dict."""
+    from drumlig.render.grid import grid_from_toml
+    from drumlig.render.scene import Scene
+
+    table = next(t for t in ps.cause_points() if t["name"].startswith("cause-fricangle_C2"))
+    path = tmp_path / "fric.toml"
+    path.write_text(ps.grid_toml([table], "x"))
+    scene = Scene.from_dict(grid_from_toml(path)[0].table)
+    assert scene.particles.material.friction == pytest.approx(math.tan(0.7), abs=1e-4)
+    assert scene.wall.friction == pytest.approx(math.tan(0.8), abs=1e-4)
+
+
 def test_cause_shift(tmp_path):
     base = [row(config="C2", beta=b, regime="MU" if b >= 2 else "BF") for b in ps.BETAS]
     cause = [row(config="C2", beta=b, regime="MU" if b >= 1 else "BF", run=f"cause-slab_C2_rpm20_b{b:.2f}")
