@@ -55,6 +55,7 @@ import pandas as pd
 
 from drumlig.analyse.layer import BASE_FRACTION, OFFSETS as LAYER_OFFSETS, LayerOptions, layer_of_map
 from drumlig.analyse.regime import RegimeOptions, classify
+from drumlig.analyse.regions import CORE_SPEED_FRACTION, bed_regions
 from drumlig.analyse.surface import outline_gap, outline_of_map, shape_of_repose
 from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
@@ -277,7 +278,9 @@ LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_de
                  "zero_depth_max", "layer_depth", "layer_depth_min", "layer_depth_max", "reach", "normals",
                  "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
                  "surface_bow_far", "surface_columns_far", "surface_step_far", "outline_angle", "outline_gap", "reach_outline",
-                 "outline_rms_far", "outline_s_far", "outline_bow_far", "outline_columns_far", "outline_step_far"]
+                 "outline_rms_far", "outline_s_far", "outline_bow_far", "outline_columns_far", "outline_step_far",
+                 "material_area", "slow_area", "plug_area", "slow_area_f15", "plug_area_f15", "slow_area_f35",
+                 "plug_area_f35"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -299,7 +302,13 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
         return None
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
             "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd),
-            **outline_row(run_dir, sec, repose, rd, ratio, omega)}
+            **outline_row(run_dir, sec, repose, rd, ratio, omega), **regions_row(run_dir, sec, repose, rd, omega)}
+
+
+def _section_cell(run_dir: Path) -> float | None:
+    """The analysis's exact section cell (m), from ``options.json``; None where it is not recorded."""
+    cell = (_read_json(run_dir / "analysis" / "options.json") or {}).get("resolved", {}).get("section_cell")
+    return cell if isinstance(cell, float) else None
 
 
 def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float, ratio: float,
@@ -307,10 +316,8 @@ def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd
     """The outline of the flow's columns of a layer row (:func:`drumlig.analyse.surface.outline_of_map`
     at its default threshold, on the analysis's own section cell): its angle, the reach on its
     line, its far-span shape; NaN where the map gives none, without failing the row."""
-    resolved = (_read_json(run_dir / "analysis" / "options.json") or {}).get("resolved", {})
-    cell = resolved.get("section_cell")
     try:
-        outline = outline_of_map(section, repose, rd, rd / ratio, cell_size=cell if isinstance(cell, float) else None) or {}
+        outline = outline_of_map(section, repose, rd, rd / ratio, cell_size=_section_cell(run_dir)) or {}
         on_outline = layer_of_map(section, outline, rd, rd / ratio, omega)
     except (KeyError, ValueError):  # ConfigError is a ValueError
         outline, on_outline = {}, None
@@ -318,6 +325,33 @@ def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd
             "outline_gap": outline_gap(outline, repose),
             "reach_outline": on_outline.reach if on_outline is not None else math.nan,
             **surface_far(section, outline, rd, "outline")}
+
+
+#: The speed limits of the central zone's sensitivity columns, beside the default
+#: :data:`drumlig.analyse.regions.CORE_SPEED_FRACTION`: column suffix and fraction of omega Rd.
+REGION_SENSITIVITY = {"_f15": 0.15, "_f35": 0.35}
+
+
+def regions_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float,
+                omega: float) -> dict[str, float]:
+    """The central zone's columns of a layer row (:func:`drumlig.analyse.regions.bed_regions`, m^2):
+    the material's area and the two readings' central zones at the default speed limit and at
+    those of :data:`REGION_SENSITIVITY`; NaN where the map gives none, without failing the row."""
+    keys = ["material_area", "slow_area", "plug_area"] + [f"{k}{suffix}" for suffix in REGION_SENSITIVITY
+                                                          for k in ("slow_area", "plug_area")]
+    bulk = repose.get("bulk")
+    if not isinstance(bulk, (int, float)) or not bulk > 0:
+        return dict.fromkeys(keys, math.nan)
+    cell = _section_cell(run_dir)
+    try:
+        regions = bed_regions(section, float(bulk), omega, rd, cell_size=cell)
+        out = {"material_area": regions.material_area, "slow_area": regions.slow_area, "plug_area": regions.plug_area}
+        for suffix, fraction in REGION_SENSITIVITY.items():
+            other = bed_regions(section, float(bulk), omega, rd, speed_fraction=fraction, cell_size=cell)
+            out |= {f"slow_area{suffix}": other.slow_area, f"plug_area{suffix}": other.plug_area}
+    except (KeyError, ValueError, DrumligError):  # ConfigError is a ValueError
+        return dict.fromkeys(keys, math.nan)
+    return out
 
 
 #: The fewest far-span columns :func:`surface_far` needs on each side of the axis.
@@ -998,6 +1032,75 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
     return out
 
 
+CENTRAL_TEXT = "the central zone shrinks as beta drops while the moving band at the drum's edge widens"
+
+
+def _central_claim(layers: pd.DataFrame | None, n_runs: int) -> Claim:
+    """The claim on the drum's central zone (:mod:`drumlig.analyse.regions`), read two ways: the
+    lab frame's slow eye of the bed and the drum frame's plug. A reading holds when its central
+    zone's area rises with beta (shrinks as beta drops) beyond 2 standard errors and its band's
+    area does not rise with beta beyond them (the band does not shrink as beta drops; the paper's
+    "slightly" admits a flat band). The claim holds when both readings hold, does not when
+    neither does, and cannot be told when they part. Certain calls of every regime, seeds averaged;
+    the speed limit's two other values are listed, not voted."""
+    test = ("in each reading (lab frame: mean |v| below the limit; drum frame: |v - omega x r| below it; the limit "
+            f"{CORE_SPEED_FRACTION:g} omega Rd), the common slope on beta of the central zone's area within series of "
+            "equal config, rpm rises beyond 2 standard errors and the band's (the rest of the material, at 0.1 of "
+            "the bulk) does not rise beyond them (it does not shrink as beta drops); holds when both readings do, does not when neither does, cannot "
+            "tell when they part")
+    if layers is None or "plug_area" not in layers or not layers["plug_area"].notna().any():
+        why = ("the record has no plug_area: collect reads it from a run folder's section map (analyse and collect "
+               "the runs again while their folders exist)")
+        return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", "not measured: " + why,
+                     _cannot(n_runs, "no plug_area"), test)
+    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["plug_area"])
+    cols = ["material_area"] + [c for c in layers.columns if c.startswith(("slow_area", "plug_area"))]
+    pts = sel.groupby(["config", "rpm", "beta"], as_index=False).agg(
+        **{c: (c, "mean") for c in cols}, n_seeds=("run", "size"))
+    cm2 = 1e4
+    suffixes = [""] + list(REGION_SENSITIVITY)
+    for suffix in suffixes:
+        for frame in ("slow", "plug"):
+            pts[f"{frame}_core{suffix}"] = cm2 * pts[f"{frame}_area{suffix}"]
+            pts[f"{frame}_band{suffix}"] = cm2 * (pts["material_area"] - pts[f"{frame}_area{suffix}"])
+    by = ["config", "rpm"]
+
+    def reading(frame: str, suffix: str) -> tuple[bool | None, str]:
+        core = pooled_trend(pts, "beta", f"{frame}_core{suffix}", None, by)
+        band = pooled_trend(pts, "beta", f"{frame}_band{suffix}", None, by)
+        if core is None or band is None:
+            return None, "no series with 3 values of beta"
+        ok = core.call == "rises" and band.call != "rises"
+        return ok, (f"central zone {core.call} with beta, {core.text(' cm^2 per unit beta')}; band {band.call}, "
+                    f"slope {band.slope:.3g} +- {SIGMAS * band.se:.2g} cm^2")
+
+    names = {"slow": "lab frame (the slow eye)", "plug": "drum frame (the plug)"}
+    calls, parts = {}, []
+    for frame in ("slow", "plug"):
+        calls[frame], txt = reading(frame, "")
+        side = [f"at {REGION_SENSITIVITY[sfx]:g}: "
+                + {True: "holds", False: "does not hold", None: "cannot tell"}[reading(frame, sfx)[0]]
+                for sfx in REGION_SENSITIVITY]
+        parts.append(f"{names[frame]}: {txt} ({'; '.join(side)})")
+    n = int(pts["n_seeds"].sum())
+    pts["material_cm2"] = cm2 * pts["material_area"]
+    material = pooled_trend(pts, "beta", "material_cm2", None, by)
+    if material is not None:
+        parts.append(f"the material itself {material.call} with beta, {material.text(' cm^2 per unit beta')}")
+    measured = ("; ".join(parts) + f"; areas at {CORE_SPEED_FRACTION:g} omega Rd (the other limits in brackets), "
+                f"{n} of {n_runs} runs with a section map, {len(pts)} points")
+    if None in calls.values():
+        verdict = _cannot(n, "a reading has no series with 3 values of beta")
+    elif all(calls.values()):
+        verdict = "holds"
+    elif not any(calls.values()):
+        verdict = "does not hold"
+    else:
+        verdict = _cannot(n, "the two readings part: " + ", ".join(
+            f"{names[f]} {'holds' if c else 'does not'}" for f, c in calls.items()))
+    return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", measured, verdict, test)
+
+
 def _series_label(key: str, value: Any) -> str:
     return str(value) if key == "config" else f"beta {value:g}" if key == "beta" else f"{value:g} rpm"
 
@@ -1254,17 +1357,14 @@ def claims(study: Study) -> list[Claim]:
 
     # 3.1: the surface's S, then what the ring fields do not measure (the drum's bulk): said, not guessed
     out += _surface_claims(study.layers, n_runs)
-    for key, text in (("layer_fr", "the flowing layers widen with Fr"),
-                      ("central_beta", "the central zone shrinks as beta drops while the moving band at the "
-                       "drum's edge widens")):
-        if key == "layer_fr" and study.layers is not None and not study.layers.empty:
-            out += _layer_claims(study.layers)
-            continue
-        out.append(Claim(key, "3.1", text, "Fig. 2, Appendix A", "not measured: drumlig's ring fields and "
-                         "summary hold no bulk zones (the section maps do, by eye)" + (
-                             f"; the flowing layer's depth is read from `collect`'s {LAYER_FILE}, which this "
-                             "source lacks (a drumlig analyse summary has it as layer_* columns)"
-                             if key == "layer_fr" else ""), _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))
+    if study.layers is not None and not study.layers.empty:
+        out += _layer_claims(study.layers)
+    else:
+        out.append(Claim("layer_fr", "3.1", "the flowing layers widen with Fr", "Fig. 2, Appendix A",
+                         f"not measured: the flowing layer's depth is read from `collect`'s {LAYER_FILE}, which this "
+                         "source lacks (a drumlig analyse summary has it as layer_* columns)",
+                         _cannot(n_runs, "not measured"), "none: no quantity of the summary tests it"))
+    out.append(_central_claim(study.layers, n_runs))
 
     # 3.2 zone claims: on Biflow points (the paper's section 3.2 is the Biflow regime)
     bfp = pts[pts["regime"] == "BF"]

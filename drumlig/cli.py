@@ -204,6 +204,11 @@ def _echo_run(result) -> None:
     if outline.get("angle") is not None:
         click.echo(f"  outline of the flow (at {outline['threshold_fraction']:g} of the bulk): {outline['angle']:.1f} deg, "
                    f"{1e3 * outline['residual']:.1f} mm rms from its line over {outline['n_columns']} columns")
+    regions = result.regions
+    if regions is not None and regions.material_area > 0:
+        click.echo(f"  central zone (below {regions.speed_fraction:g} omega Rd): slow eye {1e4 * regions.slow_area:.0f} cm^2, "
+                   f"plug turning with the drum {1e4 * regions.plug_area:.0f} cm^2, of {1e4 * regions.material_area:.0f} "
+                   "cm^2 of material")
     renewal = result.renewal_summary or {}
     if renewal.get("available"):
         ring, pipe = renewal["ring"], renewal["pipe"]

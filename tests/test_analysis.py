@@ -533,3 +533,38 @@ def test_the_outline_is_read_off_the_stored_map_and_keys_no_cache(real, capsys, 
     for bad in (0, 1.0, True, "0.1"):
         with pytest.raises(ConfigError, match="outline_threshold must lie strictly between 0 and 1"):
             AnalysisOptions(outline_threshold=bad)
+
+
+def test_the_central_zone_is_read_off_the_stored_map_and_keys_no_cache(real, capsys, count_compute):
+    from drumlig.analyse.regions import bed_regions
+
+    base = analyse_run(real)
+    # a lower half-bed turning with the drum: all plug; slow within f Rd of the axis
+    rd, omega, cell = 0.2, 2.0, 0.008
+    c = np.arange(-rd + cell / 2, rd, cell)
+    X, Y = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
+    bed = (Y < 0) & (np.hypot(X, Y) < rd)
+    vx, vy = np.where(bed, -omega * Y, np.nan), np.where(bed, omega * X, np.nan)
+    section = pd.DataFrame({"x": X, "y": Y, "vx": vx, "vy": vy, "speed": np.hypot(vx, vy),
+                            "solid_fraction": np.where(bed, 0.6, 0.0)})
+    run = {**base.record["run"], "drum_radius": rd, "omega": omega}
+    known = dataclasses.replace(base, section=section, repose={"bulk": 0.6}, record={**base.record, "run": run})
+    row = known.summary()
+    expect = bed_regions(section, 0.6, omega, rd)
+    assert row["material_area"] == pytest.approx(np.count_nonzero(bed) * cell**2)
+    assert row["central_plug_area"] == pytest.approx(row["material_area"])
+    assert row["central_slow_area"] == pytest.approx(expect.slow_area) and 0 < expect.slow_area < row["material_area"]
+    _echo_run(known)
+    assert (f"central zone (below 0.25 omega Rd): slow eye {1e4 * expect.slow_area:.0f} cm^2, plug turning with the "
+            f"drum {1e4 * row['material_area']:.0f} cm^2") in capsys.readouterr().out
+    wider = dataclasses.replace(known, options=AnalysisOptions(central_speed_fraction=0.5)).summary()
+    assert wider["central_slow_area"] > row["central_slow_area"]
+    assert math.isnan(dataclasses.replace(known, repose={}).summary()["central_plug_area"])  # no bulk, no zones
+    # another limit: a cache hit that options.json records
+    n, record = len(count_compute), real / "analysis" / "options.json"
+    other = analyse_run(real, AnalysisOptions(central_speed_fraction=0.4))
+    assert other.from_cache and len(count_compute) == n and "central_speed_fraction" not in other.record["resolved"]
+    assert json.loads(record.read_text())["options"]["central_speed_fraction"] == 0.4
+    for bad in (0, 1.0, True, "0.25"):
+        with pytest.raises(ConfigError, match="central_speed_fraction must lie strictly between 0 and 1"):
+            AnalysisOptions(central_speed_fraction=bad)

@@ -67,7 +67,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
     assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no outline_rms_far)"
-    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; not measured)"
+    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; no plug_area)"
 
 
 def test_flat_zone2_does_not_hold_and_rising_zone1_breaks_no_trend(tmp_path):
@@ -662,7 +662,7 @@ def _add_section(run, depth, slope=1.0, intercept=0.03, cell=0.008, omega=2 * ma
     inside = (z >= -cell) & (np.hypot(x, y) < 0.2)
     rel = 0.5 * np.clip(1 - z / depth, 0, None)
     vx, vy = np.where(inside, -omega * y + rel * t[0], np.nan), np.where(inside, omega * x + rel * t[1], np.nan)
-    table = pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy})
+    table = pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy, "speed": np.hypot(vx, vy)})
     if isinstance(solid, float):
         table["solid_fraction"] = np.where((z >= 0) & (np.hypot(x, y) < 0.2), solid, 0.0)
     table.to_csv(run / "analysis" / "section.csv", index=False)
@@ -711,6 +711,10 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert math.isnan(b3["outline_gap"])  # the synthetic fit records no surface heights to compare
     assert math.isnan(b2["outline_angle"]) and math.isnan(b2["reach_outline"]) and math.isnan(b2["outline_rms_far"])
     assert "1 of 1 calls as the depths predict" in text.split("on the outline")[1]
+    # the central zone's columns: the material is the map's at 0.1 of the bulk, its zones within it
+    assert 0 < b3["plug_area"] <= b3["material_area"] and 0 <= b3["slow_area"] <= b3["material_area"]
+    assert b3["plug_area_f15"] <= b3["plug_area"] <= b3["plug_area_f35"]
+    assert math.isnan(b2["material_area"])  # no solid fraction: no material
     assert f"| {b3['outline_angle']:.1f}, {b3['reach_outline']:.2f}, {1e3 * b3['outline_rms_far']:.1f} [" in text
     fig = ps.fig_layer([("The campaign", study)], tmp_path / "figs")
     assert [f.suffix for f in fig.files] == [".png", ".pdf"] and all(f.stat().st_size > 0 for f in fig.files)
@@ -846,6 +850,37 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     assert verdict(study(lambda r: 0.003 + 1e-3 * zigzag.get(r["rpm"], 0.0)), "curvy_fr").verdict == "does not hold"
     (tmp_path / ps.LAYER_FILE).unlink()
     assert verdict(study_of(rows, tmp_path), "curvy_pipe").verdict.startswith("cannot tell")
+
+
+def test_the_central_zone_claim_reads_both_frames(tmp_path):
+    rng = np.random.default_rng(11)
+    rows = [row(config=c, rpm=rpm, beta=b) for c in ("C1", "C3") for rpm in (30.0, 40.0) for b in (0.0, 0.5, 1.0)]
+    rows.append(row(config="C1", rpm=20.0, beta=1.0, uncertain=True))
+
+    def study(slow, plug):
+        """Areas (cm^2) by beta: the material 700 + 140 beta; slow(beta) and plug(beta) the central zones."""
+        def areas(b, suffix=""):
+            noise = rng.normal(0, 1.0, 3)
+            return {"material_area": 1e-4 * (700 + 140 * b + noise[0]), f"slow_area{suffix}": 1e-4 * (slow(b) + noise[1]),
+                    f"plug_area{suffix}": 1e-4 * (plug(b) + noise[2])}
+        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, **areas(r["beta"]),
+                   **{k: v for sfx in ps.REGION_SENSITIVITY for k, v in areas(r["beta"], sfx).items()
+                      if k != "material_area"}} for r in rows]
+        pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
+        return verdict(study_of(rows, tmp_path), "central_beta")
+
+    # both central zones grow faster with beta than the material: as beta drops they shrink and the bands widen
+    both = study(lambda b: 30 + 160 * b, lambda b: 400 + 200 * b)
+    assert both.verdict == "holds", both.measured
+    assert "12 of 13 runs" in both.measured and "12 points in 4 series" in both.measured  # the uncertain call out
+    assert "drum frame (the plug): central zone rises with beta, slope 200 " in both.measured
+    # a still eye of constant size: the lab-frame band shrinks with the material; the readings part
+    parted = study(lambda b: 30.0, lambda b: 400 + 200 * b)
+    assert parted.verdict.startswith("cannot tell") and "the two readings part" in parted.verdict
+    assert "lab frame (the slow eye) does not" in parted.verdict and "lab frame (the slow eye): central zone flat" \
+        in parted.measured
+    # a plug that keeps its size while the material grows: the band shrinks as beta drops in both frames
+    assert study(lambda b: 30.0, lambda b: 400.0).verdict == "does not hold"
 
 
 def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():

@@ -12,6 +12,7 @@ from drumlig.analyse.fields.ring import PACKING_METHODS, RING_PACKING_METHOD
 from drumlig.analyse.fields.voxel import DEFAULT_VOXEL_FRACTION
 from drumlig.analyse.layer import LayerOptions
 from drumlig.analyse.surface import OUTLINE_THRESHOLD
+from drumlig.analyse.regions import CORE_SPEED_FRACTION
 from drumlig.analyse.regime import RegimeOptions, ZoneOptions
 from drumlig.analyse.renewal import RenewalOptions
 from drumlig.errors import ConfigError
@@ -91,6 +92,10 @@ class AnalysisOptions:
         (:func:`drumlig.analyse.surface.outline_of_map`; the ``outline_*`` summary columns), beside
         the repose fit's surface at half the bulk. Read off the stored section map, so, like
         ``layer``, it keys no cache.
+    central_speed_fraction : float
+        The speed limit of the bed's central zone, a fraction of the wall's speed omega Rd
+        (:mod:`drumlig.analyse.regions`; the ``central_*`` summary columns), in (0, 1). The
+        material is read at ``outline_threshold``. Read off the stored map: it keys no cache.
     """
 
     voxel_size: float | None = None
@@ -110,6 +115,7 @@ class AnalysisOptions:
     renewal: RenewalOptions = field(default_factory=RenewalOptions)
     layer: LayerOptions = field(default_factory=LayerOptions)
     outline_threshold: float = OUTLINE_THRESHOLD
+    central_speed_fraction: float = CORE_SPEED_FRACTION
 
     def __post_init__(self) -> None:
         _opt_positive(self.voxel_size, "voxel_size")
@@ -150,6 +156,10 @@ class AnalysisOptions:
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1:
             raise ConfigError(f"outline_threshold must lie strictly between 0 and 1 (a fraction of the bulk solid "
                               f"fraction), got {t!r}")
+        f = self.central_speed_fraction
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1:
+            raise ConfigError(f"central_speed_fraction must lie strictly between 0 and 1 (a fraction of omega Rd), "
+                              f"got {f!r}")
 
     @property
     def zones(self) -> ZoneOptions:
@@ -190,7 +200,7 @@ class AnalysisOptions:
         skip = self.skip if self.skip is not None else float(record.inputs["numerics"]["transient_revolutions"])
         # only when set: the cache keys of default analyses stay as they were
         tolerance = {k: True for k in ("allow_gaps", "skip_bad_frames") if getattr(self, k)}
-        # no layer or outline here: they are read off the cached section map, so their options key
+        # no layer, outline or central zone here: they are read off the cached section map, so their options key
         # no cache (analyse_run records them in options.json, also on a cache hit)
         return {
             **tolerance,

@@ -69,6 +69,7 @@ from drumlig.analyse.regime import (
     summary_record,
     zone_metrics,
 )
+from drumlig.analyse.regions import BedRegions, bed_regions
 from drumlig.analyse.surface import SurfaceShape, outline_gap, outline_of_map, shape_of_repose
 from drumlig.dump import FrameIndex
 from drumlig.errors import AnalysisError, ConfigError
@@ -180,6 +181,23 @@ class RunAnalysis:
             return None
 
     @property
+    def regions(self) -> BedRegions | None:
+        """The bed's central zone in its two readings (:func:`drumlig.analyse.regions.bed_regions`,
+        at ``options.central_speed_fraction``, the material at ``options.outline_threshold``).
+        None without the map's bulk or the drum's radius and speed: never fails an analysis."""
+        run, bulk = self.record.get("run", {}), self.repose.get("bulk")
+        if not all(isinstance(v, (int, float)) for v in (run.get("drum_radius"), run.get("omega"), bulk)):
+            return None
+        cell = self.record.get("resolved", {}).get("section_cell")
+        try:
+            return bed_regions(self.section, float(bulk), float(run["omega"]), float(run["drum_radius"]),
+                               speed_fraction=self.options.central_speed_fraction,
+                               threshold=self.options.outline_threshold,
+                               cell_size=cell if isinstance(cell, float) else None)
+        except (KeyError, ValueError, AnalysisError):  # ConfigError is a ValueError
+            return None
+
+    @property
     def n_revolutions(self) -> int:
         return int(self.profile["n_revolutions"].iloc[0])
 
@@ -221,6 +239,7 @@ class RunAnalysis:
                 "angle_of_repose": _num(self.repose.get("angle")),
                 **_surface_row(self.surface),
                 **_outline_row(self.outline, self.repose),
+                **_central_row(self.regions),
                 "n_revolutions": self.n_revolutions,
                 "n_frames": self.n_frames,
                 "voxel_size": self.record["resolved"]["voxel_size"],
@@ -260,6 +279,14 @@ def _outline_row(outline: dict[str, Any] | None, repose: dict[str, Any]) -> dict
         row[f"outline_{key}"] = surface[f"surface_{key}"]
     row["outline_gap"] = outline_gap(outline, repose)
     return row
+
+
+def _central_row(regions: BedRegions | None) -> dict[str, float]:
+    """The central-zone columns of a summary row (m^2; NaN without a map)."""
+    keys = ("material_area", "central_slow_area", "central_plug_area")
+    if regions is None:
+        return dict.fromkeys(keys, math.nan)
+    return dict(zip(keys, (regions.material_area, regions.slow_area, regions.plug_area)))
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:
@@ -551,11 +578,13 @@ def analyse_run(
 
 
 def _record_unkeyed_options(hit: RunAnalysis) -> bool:
-    """Write the layer and outline options of a cache hit into its ``options.json`` when they
-    differ from the stored ones: they key no cache (both are read off the stored map), but the
-    record must say what the summary's ``layer_*`` and ``outline_*`` columns used. True when the
+    """Write the layer, outline and central-zone options of a cache hit into its ``options.json``
+    when they differ from the stored ones: they key no cache (all are read off the stored map),
+    but the record must say what the summary's ``layer_*``, ``outline_*`` and ``central_*``
+    columns used. True when the
     outline's threshold changed (the section map's figure shows the outline)."""
-    asked = {"layer": plain(hit.options.layer.as_dict()), "outline_threshold": float(hit.options.outline_threshold)}
+    asked = {"layer": plain(hit.options.layer.as_dict()), "outline_threshold": float(hit.options.outline_threshold),
+             "central_speed_fraction": float(hit.options.central_speed_fraction)}
     stored = hit.record.get("options", {})
     if all(stored.get(k) == v for k, v in asked.items()):
         return False
