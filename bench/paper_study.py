@@ -241,6 +241,24 @@ def _cpu(status: dict[str, Any] | None) -> float:
     return float(sum(vals)) if vals else math.nan
 
 
+def _cpu_unrecorded(status: dict[str, Any] | None) -> float:
+    """Core-seconds of the engine sessions that recorded no CPU time (a runner killed with the
+    machine, whose rusage died with it), estimated as their wall time times their ranks: a rank
+    of this engine keeps its core busy. Kept apart from ``cpu_s``, which is measured."""
+    if not status:
+        return 0.0
+    sessions = [status] + list(status.get("history") or [])
+    return float(sum(float(s.get("wall_time_s") or 0.0) * int(s.get("np") or 1)
+                     for s in sessions if s.get("cpu_time_s") is None))
+
+
+def _unrecorded_total(df: pd.DataFrame) -> float:
+    """The summed ``cpu_unrecorded_s`` of a table (0 where the column is missing: an older record)."""
+    if "cpu_unrecorded_s" not in df:
+        return 0.0
+    return float(np.nansum(pd.to_numeric(df["cpu_unrecorded_s"], errors="coerce")))
+
+
 def _read_json(path: Path) -> dict[str, Any] | None:
     try:
         return json.loads(path.read_text())
@@ -264,6 +282,7 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
     status = _read_json(run_dir / "status.json")
     info["state"] = status.get("state") if status else None
     info["cpu_s"] = _cpu(status)
+    info["cpu_unrecorded_s"] = _cpu_unrecorded(status)
     profile = None
     p = run_dir / "analysis" / "ring_profile.csv"
     if p.is_file():
@@ -279,8 +298,8 @@ LAYER_COLUMNS = ["run", "angle", "surface_height", "pipe_bottom_depth", "zero_de
                  "base_fraction", "zero_depth_near", "reach_near", "surface_rms_far", "surface_s_far",
                  "surface_bow_far", "surface_columns_far", "surface_step_far", "outline_angle", "outline_gap", "reach_outline",
                  "outline_rms_far", "outline_s_far", "outline_bow_far", "outline_columns_far", "outline_step_far",
-                 "material_area", "slow_area", "plug_area", "slow_area_f15", "plug_area_f15", "slow_area_f35",
-                 "plug_area_f35"]
+                 "material_area", "slow_area", "slow_radius", "plug_area", "plug_radius", "slow_area_f15",
+                 "plug_area_f15", "slow_area_f35", "plug_area_f35"]
 
 
 def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -334,22 +353,23 @@ REGION_SENSITIVITY = {"_f15": 0.15, "_f35": 0.35}
 
 def regions_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float,
                 omega: float) -> dict[str, float]:
-    """The central zone's columns of a layer row (:func:`drumlig.analyse.regions.bed_regions`, m^2):
-    the material's area and the two readings' central zones at the default speed limit and at
-    those of :data:`REGION_SENSITIVITY`; NaN where the map gives none, without failing the row."""
-    keys = ["material_area", "slow_area", "plug_area"] + [f"{k}{suffix}" for suffix in REGION_SENSITIVITY
-                                                          for k in ("slow_area", "plug_area")]
+    """The central zone's columns of a layer row (:func:`drumlig.analyse.regions.bed_regions`; areas
+    m^2, radii m): the material, the slow eye (the central zone) and the drum's plug at the default
+    speed limit, and the two at those of :data:`REGION_SENSITIVITY`; NaN where the map gives none,
+    without failing the row."""
+    keys = ["material_area", "slow_area", "slow_radius", "plug_area", "plug_radius"] + [
+        f"{k}{suffix}" for suffix in REGION_SENSITIVITY for k in ("slow_area", "plug_area")]
     bulk = repose.get("bulk")
-    if not isinstance(bulk, (int, float)) or not bulk > 0:
+    if isinstance(bulk, bool) or not isinstance(bulk, (int, float)) or not bulk > 0:
         return dict.fromkeys(keys, math.nan)
     cell = _section_cell(run_dir)
     try:
         regions = bed_regions(section, float(bulk), omega, rd, cell_size=cell)
-        out = {"material_area": regions.material_area, "slow_area": regions.slow_area, "plug_area": regions.plug_area}
+        out = {k: getattr(regions, k) for k in keys[:5]}
         for suffix, fraction in REGION_SENSITIVITY.items():
             other = bed_regions(section, float(bulk), omega, rd, speed_fraction=fraction, cell_size=cell)
             out |= {f"slow_area{suffix}": other.slow_area, f"plug_area{suffix}": other.plug_area}
-    except (KeyError, ValueError, DrumligError):  # ConfigError is a ValueError
+    except (KeyError, TypeError, ValueError, DrumligError):  # ConfigError is a ValueError
         return dict.fromkeys(keys, math.nan)
     return out
 
@@ -458,7 +478,7 @@ def load_study(src: str | Path, regimes: str | Path | None = None, assume_fideli
             extra.append(info)
             if prof is not None:
                 profiles.append(prof.assign(run=run))
-        for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s"):
+        for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s", "cpu_unrecorded_s"):
             summary[col] = [e.get(col) for e in extra]
     else:
         summary = pd.read_csv(src)
@@ -514,7 +534,7 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
         raise SystemExit(f"{runs} has no summary.csv: run `drumlig analyse {runs}` first")
     full = pd.read_csv(runs / "summary.csv")
     folders = {str(r): read_run_folder(runs / str(r)) for r in full["run"]}
-    for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s"):
+    for col in ("seed", "fidelity", "fidelity_knobs", "trim", "state", "cpu_s", "cpu_unrecorded_s"):
         full[col] = [folders[str(r)][0].get(col) for r in full["run"]]
     # a folder rendered ahead of its turn, or still running, is not yet part of the record; a
     # row with a call always is (its status.json may be lost, or stale after a hard kill)
@@ -541,6 +561,7 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
             "layers": int(len(layers)),
             "carried_from_record": carried,
             "cpu_s": float(np.nansum(pd.to_numeric(full["cpu_s"], errors="coerce"))),
+            "cpu_unrecorded_s": _unrecorded_total(full),
             "fidelities": sorted(full["fidelity"].dropna().astype(str).unique().tolist())}
     write_atomic(out / "collected.json", json.dumps(info, indent=2) + "\n")
     return info
@@ -1033,72 +1054,70 @@ def _surface_claims(layers: pd.DataFrame | None, n_runs: int) -> list[Claim]:
 
 
 CENTRAL_TEXT = "the central zone shrinks as beta drops while the moving band at the drum's edge widens"
+#: The columns the central-zone claim needs in the layer table.
+CENTRAL_COLUMNS = ("material_area", "slow_area", *(f"slow_area{sfx}" for sfx in REGION_SENSITIVITY))
 
 
 def _central_claim(layers: pd.DataFrame | None, n_runs: int) -> Claim:
-    """The claim on the drum's central zone (:mod:`drumlig.analyse.regions`), read two ways: the
-    lab frame's slow eye of the bed and the drum frame's plug. A reading holds when its central
-    zone's area rises with beta (shrinks as beta drops) beyond 2 standard errors and its band's
-    area does not rise with beta beyond them (the band does not shrink as beta drops; the paper's
-    "slightly" admits a flat band). The claim holds when both readings hold, does not when
-    neither does, and cannot be told when they part. Certain calls of every regime, seeds averaged;
-    the speed limit's two other values are listed, not voted."""
-    test = ("in each reading (lab frame: mean |v| below the limit; drum frame: |v - omega x r| below it; the limit "
-            f"{CORE_SPEED_FRACTION:g} omega Rd), the common slope on beta of the central zone's area within series of "
-            "equal config, rpm rises beyond 2 standard errors and the band's (the rest of the material, at 0.1 of "
-            "the bulk) does not rise beyond them (it does not shrink as beta drops); holds when both readings do, does not when neither does, cannot "
-            "tell when they part")
-    if layers is None or "plug_area" not in layers or not layers["plug_area"].notna().any():
-        why = ("the record has no plug_area: collect reads it from a run folder's section map (analyse and collect "
+    """The claim on the drum's central zone (:mod:`drumlig.analyse.regions`), read in the paper's
+    lab frame: the central zone is the bed's slow eye (mean velocity below the speed limit), the
+    band the rest of the material. The band holds most of the material, which grows with beta
+    (beta is the fill), so areas follow the fill; the sentence's two halves are one statement on
+    shares: the eye's share of the material falls as beta drops, so the band's share rises, a
+    little against its own size. Holds when the eye's share rises with beta (the common slope
+    within series of equal pipe and speed, beyond 2 standard errors). Certain calls of every
+    regime, seeds averaged. Listed, not voted: the areas' own trends, the share at the other
+    speed limits, and the drum frame's plug (the classic passive region, which lies along the
+    wall: no reading of the paper's words)."""
+    test = (f"common slope on beta, within series of equal config, rpm, of the central zone's share of the material "
+            f"(the slow eye: mean velocity below {CORE_SPEED_FRACTION:g} omega Rd; the material at 0.1 of the bulk "
+            "solid fraction); 'rises' (the share shrinking as beta drops, the band's growing) needs the slope beyond "
+            "2 standard errors of 0; rule revised on 2026-12-25 after a review, before it the two frames voted "
+            "by area (docs/paper-study.md)")
+    if layers is None or not set(CENTRAL_COLUMNS) <= set(layers.columns) or not layers["slow_area"].notna().any():
+        why = ("the record has no slow_area: collect reads it from a run folder's section map (analyse and collect "
                "the runs again while their folders exist)")
         return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", "not measured: " + why,
-                     _cannot(n_runs, "no plug_area"), test)
-    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["plug_area"])
-    cols = ["material_area"] + [c for c in layers.columns if c.startswith(("slow_area", "plug_area"))]
+                     _cannot(n_runs, "no slow_area"), test)
+    sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["slow_area"])
+    sel = sel[sel["material_area"] > 0]
+    cols = [c for c in layers.columns if c in CENTRAL_COLUMNS or c.startswith(("plug_", "slow_radius"))]
     pts = sel.groupby(["config", "rpm", "beta"], as_index=False).agg(
         **{c: (c, "mean") for c in cols}, n_seeds=("run", "size"))
-    cm2 = 1e4
-    suffixes = [""] + list(REGION_SENSITIVITY)
-    for suffix in suffixes:
-        for frame in ("slow", "plug"):
-            pts[f"{frame}_core{suffix}"] = cm2 * pts[f"{frame}_area{suffix}"]
-            pts[f"{frame}_band{suffix}"] = cm2 * (pts["material_area"] - pts[f"{frame}_area{suffix}"])
-    by = ["config", "rpm"]
-
-    def reading(frame: str, suffix: str) -> tuple[bool | None, str]:
-        core = pooled_trend(pts, "beta", f"{frame}_core{suffix}", None, by)
-        band = pooled_trend(pts, "beta", f"{frame}_band{suffix}", None, by)
-        if core is None or band is None:
-            return None, "no series with 3 values of beta"
-        ok = core.call == "rises" and band.call != "rises"
-        return ok, (f"central zone {core.call} with beta, {core.text(' cm^2 per unit beta')}; band {band.call}, "
-                    f"slope {band.slope:.3g} +- {SIGMAS * band.se:.2g} cm^2")
-
-    names = {"slow": "lab frame (the slow eye)", "plug": "drum frame (the plug)"}
-    calls, parts = {}, []
-    for frame in ("slow", "plug"):
-        calls[frame], txt = reading(frame, "")
-        side = [f"at {REGION_SENSITIVITY[sfx]:g}: "
-                + {True: "holds", False: "does not hold", None: "cannot tell"}[reading(frame, sfx)[0]]
-                for sfx in REGION_SENSITIVITY]
-        parts.append(f"{names[frame]}: {txt} ({'; '.join(side)})")
+    cm2, by = 1e4, ["config", "rpm"]
+    for sfx in [""] + list(REGION_SENSITIVITY):
+        pts[f"share{sfx}"] = pts[f"slow_area{sfx}"] / pts["material_area"]
+    pts = pts.assign(eye_cm2=cm2 * pts["slow_area"], band_cm2=cm2 * (pts["material_area"] - pts["slow_area"]),
+                     material_cm2=cm2 * pts["material_area"])
+    share = pooled_trend(pts, "beta", "share", None, by)
     n = int(pts["n_seeds"].sum())
-    pts["material_cm2"] = cm2 * pts["material_area"]
-    material = pooled_trend(pts, "beta", "material_cm2", None, by)
-    if material is not None:
-        parts.append(f"the material itself {material.call} with beta, {material.text(' cm^2 per unit beta')}")
-    measured = ("; ".join(parts) + f"; areas at {CORE_SPEED_FRACTION:g} omega Rd (the other limits in brackets), "
-                f"{n} of {n_runs} runs with a section map, {len(pts)} points")
-    if None in calls.values():
-        verdict = _cannot(n, "a reading has no series with 3 values of beta")
-    elif all(calls.values()):
-        verdict = "holds"
-    elif not any(calls.values()):
-        verdict = "does not hold"
-    else:
-        verdict = _cannot(n, "the two readings part: " + ", ".join(
-            f"{names[f]} {'holds' if c else 'does not'}" for f, c in calls.items()))
-    return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", measured, verdict, test)
+    if share is None:
+        return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A",
+                     f"{n} run(s); no series with 3 values of beta", _cannot(n, "need 3 values of beta in one series"), test)
+    parts = [f"the eye's share of the material {share.call} with beta: {share.text(' per unit beta')}"]
+    side = []
+    for sfx, fraction in REGION_SENSITIVITY.items():
+        t = pooled_trend(pts, "beta", f"share{sfx}", None, by)
+        side.append(f"at {fraction:g} omega Rd {t.call if t else 'n/a'}")
+    parts.append("; ".join(side))
+    for col, what in (("eye_cm2", "the eye's area"), ("band_cm2", "the band's"), ("material_cm2", "the material's")):
+        t = pooled_trend(pts, "beta", col, None, by)
+        if t is not None:
+            parts.append(f"{what} {t.call}, slope {t.slope:.3g} +- {SIGMAS * t.se:.2g} cm^2 per unit beta")
+    parts.append(f"eye share {pts['share'].min():.3f}-{pts['share'].max():.3f} at {len(pts)} points"
+                 + (f", mean radius {pts['slow_radius'].min() / DRUM_RADIUS:.2f}-{pts['slow_radius'].max() / DRUM_RADIUS:.2f} Rd"
+                    if "slow_radius" in pts and pts["slow_radius"].notna().any() else ""))
+    if "plug_area" in pts and pts["plug_area"].notna().any():
+        pts["plug_share"] = pts["plug_area"] / pts["material_area"]
+        t = pooled_trend(pts, "beta", "plug_share", None, by)
+        where = (f", mean radius {pts['plug_radius'].min() / DRUM_RADIUS:.2f}-{pts['plug_radius'].max() / DRUM_RADIUS:.2f} Rd"
+                 if "plug_radius" in pts and pts["plug_radius"].notna().any() else "")
+        parts.append(f"not voted, the drum frame's plug (turning with the drum; along the wall{where}): share "
+                     f"{pts['plug_share'].min():.2f}-{pts['plug_share'].max():.2f}"
+                     + (f", {t.call} with beta, slope {t.slope:.3g} +- {SIGMAS * t.se:.2g} per unit beta" if t else ""))
+    measured = "; ".join(parts) + f"; {n} of {n_runs} runs (certain calls with a section map)"
+    return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", measured,
+                 "holds" if share.call == "rises" else "does not hold", test)
 
 
 def _series_label(key: str, value: Any) -> str:
@@ -2396,6 +2415,7 @@ def progress(study: Study, higher: Study | None = None) -> str:
     reruns, lines3 = rerun_selection(df, higher=higher.summary if higher is not None else None)
     other = df[~df["has_call"]]
     cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
+    lost = _unrecorded_total(df)
     unsure = int((~certain(called["uncertain"])).sum())
     out = [f"# Progress of the paper's study ({Path(study.source).name})", "",
            f"- Stage 1: {n_done1} of {n_plan} points have a regime call.",
@@ -2407,8 +2427,10 @@ def progress(study: Study, higher: Study | None = None) -> str:
            f"{sum('higher fidelity' in l for l in lines3)} point(s) for a higher fidelity.",
            f"- Runs without a call: {len(other)}"
            + (" (" + ", ".join(f"{r.run}: {r.status}" for r in other.itertuples()) + ")" if len(other) else "") + ".",
-           f"- Engine CPU of the runs so far: {cpu:.0f} core-s ({cpu / 3600:.2f} core-h)." if np.isfinite(cpu) and cpu > 0
-           else "- Engine CPU: not recorded in this source (collect a folder of runs).",
+           f"- Engine CPU of the runs so far: {cpu:.0f} core-s ({cpu / 3600:.2f} core-h)"
+           + (f", and about {lost:.0f} core-s more in engine sessions killed with the machine, which recorded no CPU "
+              "time (their wall time times their ranks)" if lost > 0 else "") + "."
+           if np.isfinite(cpu) and cpu > 0 else "- Engine CPU: not recorded in this source (collect a folder of runs).",
            f"- Fidelities: {', '.join(sorted(df['fidelity'].astype(str).unique())) or 'none'}."]
     out += [f"- Note: {n}" for n in study.notes]
     out += ["", "## Stage 2", ""] + [f"- {l}" for l in lines2]

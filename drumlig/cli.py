@@ -206,9 +206,9 @@ def _echo_run(result) -> None:
                    f"{1e3 * outline['residual']:.1f} mm rms from its line over {outline['n_columns']} columns")
     regions = result.regions
     if regions is not None and regions.material_area > 0:
-        click.echo(f"  central zone (below {regions.speed_fraction:g} omega Rd): slow eye {1e4 * regions.slow_area:.0f} cm^2, "
-                   f"plug turning with the drum {1e4 * regions.plug_area:.0f} cm^2, of {1e4 * regions.material_area:.0f} "
-                   "cm^2 of material")
+        click.echo(f"  central zone (mean velocity below {regions.speed_fraction:g} omega Rd): {1e4 * regions.slow_area:.0f} "
+                   f"cm^2 of {1e4 * regions.material_area:.0f} cm^2 of material; the plug turning with the drum "
+                   f"{1e4 * regions.plug_area:.0f} cm^2")
     renewal = result.renewal_summary or {}
     if renewal.get("available"):
         ring, pipe = renewal["ring"], renewal["pipe"]

@@ -548,15 +548,19 @@ def test_the_central_zone_is_read_off_the_stored_map_and_keys_no_cache(real, cap
     section = pd.DataFrame({"x": X, "y": Y, "vx": vx, "vy": vy, "speed": np.hypot(vx, vy),
                             "solid_fraction": np.where(bed, 0.6, 0.0)})
     run = {**base.record["run"], "drum_radius": rd, "omega": omega}
-    known = dataclasses.replace(base, section=section, repose={"bulk": 0.6}, record={**base.record, "run": run})
+    resolved = {**base.record["resolved"], "section_cell": cell}
+    known = dataclasses.replace(base, section=section, repose={"bulk": 0.6},
+                                record={**base.record, "run": run, "resolved": resolved})
     row = known.summary()
     expect = bed_regions(section, 0.6, omega, rd)
     assert row["material_area"] == pytest.approx(np.count_nonzero(bed) * cell**2)
     assert row["central_plug_area"] == pytest.approx(row["material_area"])
     assert row["central_slow_area"] == pytest.approx(expect.slow_area) and 0 < expect.slow_area < row["material_area"]
+    assert row["central_slow_radius"] < 0.25 * rd < row["central_plug_radius"]  # the eye at the axis, the plug all
     _echo_run(known)
-    assert (f"central zone (below 0.25 omega Rd): slow eye {1e4 * expect.slow_area:.0f} cm^2, plug turning with the "
-            f"drum {1e4 * row['material_area']:.0f} cm^2") in capsys.readouterr().out
+    assert (f"central zone (mean velocity below 0.25 omega Rd): {1e4 * expect.slow_area:.0f} cm^2 of "
+            f"{1e4 * row['material_area']:.0f} cm^2 of material; the plug turning with the drum "
+            f"{1e4 * row['material_area']:.0f} cm^2") in capsys.readouterr().out
     wider = dataclasses.replace(known, options=AnalysisOptions(central_speed_fraction=0.5)).summary()
     assert wider["central_slow_area"] > row["central_slow_area"]
     assert math.isnan(dataclasses.replace(known, repose={}).summary()["central_plug_area"])  # no bulk, no zones

@@ -67,7 +67,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
     assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no outline_rms_far)"
-    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; no plug_area)"
+    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; no slow_area)"
 
 
 def test_flat_zone2_does_not_hold_and_rising_zone1_breaks_no_trend(tmp_path):
@@ -589,11 +589,16 @@ def test_collect_reads_run_folders(tmp_path):
     (run / "analysis").mkdir(parents=True)
     (run / "scene.toml").write_text((src / "scene.toml").read_text())
     (run / "analysis" / "ring_profile.csv").write_text((src / "ring_profile.csv").read_text())
-    (run / "status.json").write_text('{"state": "done", "cpu_time_s": 100.0, "history": [{"cpu_time_s": 20.5}]}')
+    # a session killed with the machine records its wall time and ranks, not its CPU: kept apart
+    (run / "status.json").write_text('{"state": "done", "cpu_time_s": 100.0, "history": [{"cpu_time_s": 20.5}, '
+                                     '{"cpu_time_s": null, "wall_time_s": 570.0, "np": 2}]}')
     pd.DataFrame([row(run=run.name, rpm=20.0, beta=0.5)]).drop(columns=["seed"]).to_csv(runs / "summary.csv",
                                                                                         index=False)
     info = ps.collect(runs, tmp_path / "out")
     assert info["cpu_s"] == pytest.approx(120.5) and info["profiles"] == 1
+    assert info["cpu_unrecorded_s"] == pytest.approx(1140.0)
+    assert ("120 core-s (0.03 core-h), and about 1140 core-s more in engine sessions killed with the machine"
+            in ps.progress(ps.load_study(tmp_path / "out" / "summary.csv")))
     got = pd.read_csv(tmp_path / "out" / "summary.csv")
     assert got["seed"].iloc[0] == 10007 and got["path"].iloc[0] == f"RUNS/{run.name}"
     assert got["fidelity"].iloc[0] == "standard +revolutions=3"  # the reference run: 3 revolutions
@@ -711,9 +716,11 @@ def test_collect_keeps_the_flowing_layer_of_runs_whose_folders_are_gone(tmp_path
     assert math.isnan(b3["outline_gap"])  # the synthetic fit records no surface heights to compare
     assert math.isnan(b2["outline_angle"]) and math.isnan(b2["reach_outline"]) and math.isnan(b2["outline_rms_far"])
     assert "1 of 1 calls as the depths predict" in text.split("on the outline")[1]
-    # the central zone's columns: the material is the map's at 0.1 of the bulk, its zones within it
-    assert 0 < b3["plug_area"] <= b3["material_area"] and 0 <= b3["slow_area"] <= b3["material_area"]
-    assert b3["plug_area_f15"] <= b3["plug_area"] <= b3["plug_area_f35"]
+    # the central zone's columns: the synthetic bed turns with the drum under a layer flowing downhill,
+    # so the plug is the bed below the layer, away from the axis, and the slow eye sits near the axis
+    assert 0.5 * b3["material_area"] < b3["plug_area"] <= b3["material_area"]
+    assert 0 < b3["slow_area"] < 0.2 * b3["material_area"] and b3["slow_radius"] < b3["plug_radius"]
+    assert b3["slow_area_f15"] < b3["slow_area"] < b3["slow_area_f35"]
     assert math.isnan(b2["material_area"])  # no solid fraction: no material
     assert f"| {b3['outline_angle']:.1f}, {b3['reach_outline']:.2f}, {1e3 * b3['outline_rms_far']:.1f} [" in text
     fig = ps.fig_layer([("The campaign", study)], tmp_path / "figs")
@@ -852,35 +859,42 @@ def test_the_surface_claims_read_the_surface_departure_from_its_line(tmp_path):
     assert verdict(study_of(rows, tmp_path), "curvy_pipe").verdict.startswith("cannot tell")
 
 
-def test_the_central_zone_claim_reads_both_frames(tmp_path):
-    rng = np.random.default_rng(11)
+def test_the_central_zone_claim_reads_the_eye_s_share(tmp_path):
     rows = [row(config=c, rpm=rpm, beta=b) for c in ("C1", "C3") for rpm in (30.0, 40.0) for b in (0.0, 0.5, 1.0)]
     rows.append(row(config="C1", rpm=20.0, beta=1.0, uncertain=True))
 
-    def study(slow, plug):
-        """Areas (cm^2) by beta: the material 700 + 140 beta; slow(beta) and plug(beta) the central zones."""
-        def areas(b, suffix=""):
-            noise = rng.normal(0, 1.0, 3)
-            return {"material_area": 1e-4 * (700 + 140 * b + noise[0]), f"slow_area{suffix}": 1e-4 * (slow(b) + noise[1]),
-                    f"plug_area{suffix}": 1e-4 * (plug(b) + noise[2])}
-        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, **areas(r["beta"]),
-                   **{k: v for sfx in ps.REGION_SENSITIVITY for k, v in areas(r["beta"], sfx).items()
-                      if k != "material_area"}} for r in rows]
-        pd.DataFrame(layers).to_csv(tmp_path / ps.LAYER_FILE, index=False)
+    def study(eye, plug=lambda b: 400 + 200 * b, drop=(), keep=lambda r: True):
+        """Areas (cm^2) by beta: the material 700 + 140 beta, eye(beta) the slow eye, plug(beta)."""
+        def areas(b):
+            # scatter of 0.5 cm^2 orthogonal to a line in beta: it leaves each slope as given, with an error
+            noise = {0.0: 0.5, 0.5: -1.0, 1.0: 0.5}[b]
+            out = {"material_area": 1e-4 * (700 + 140 * b), "slow_area": 1e-4 * (eye(b) + noise),
+                   "slow_radius": 0.06, "plug_area": 1e-4 * (plug(b) - noise), "plug_radius": 0.16}
+            for sfx, f in ps.REGION_SENSITIVITY.items():
+                out[f"slow_area{sfx}"] = out["slow_area"] * f / 0.25
+            return out
+        layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, **areas(r["beta"])} for r in rows if keep(r)]
+        pd.DataFrame(layers).drop(columns=list(drop)).to_csv(tmp_path / ps.LAYER_FILE, index=False)
         return verdict(study_of(rows, tmp_path), "central_beta")
 
-    # both central zones grow faster with beta than the material: as beta drops they shrink and the bands widen
-    both = study(lambda b: 30 + 160 * b, lambda b: 400 + 200 * b)
-    assert both.verdict == "holds", both.measured
-    assert "12 of 13 runs" in both.measured and "12 points in 4 series" in both.measured  # the uncertain call out
-    assert "drum frame (the plug): central zone rises with beta, slope 200 " in both.measured
-    # a still eye of constant size: the lab-frame band shrinks with the material; the readings part
-    parted = study(lambda b: 30.0, lambda b: 400 + 200 * b)
-    assert parted.verdict.startswith("cannot tell") and "the two readings part" in parted.verdict
-    assert "lab frame (the slow eye) does not" in parted.verdict and "lab frame (the slow eye): central zone flat" \
-        in parted.measured
-    # a plug that keeps its size while the material grows: the band shrinks as beta drops in both frames
-    assert study(lambda b: 30.0, lambda b: 400.0).verdict == "does not hold"
+    # the eye grows faster than the material: its share shrinks as beta drops, the band's grows
+    rising = study(lambda b: 30 + 60 * b)
+    assert rising.verdict == "holds", rising.measured
+    assert rising.measured.startswith("the eye's share of the material rises with beta: slope ")
+    assert "12 points in 4 series" in rising.measured and "12 of 13 runs" in rising.measured  # the uncertain call out
+    assert "at 0.15 omega Rd rises; at 0.35 omega Rd rises" in rising.measured
+    assert "the drum frame's plug" in rising.measured and "mean radius 0.80-0.80 Rd" in rising.measured
+    # the eye's area grows with beta but only as the material does: a constant share does not hold,
+    # although the area rises (the band grows with the fill as well)
+    same = study(lambda b: 0.05 * (700 + 140 * b))
+    assert same.verdict == "does not hold" and "share of the material flat with beta" in same.measured, same.measured
+    assert "the eye's area rises" in same.measured and "the band's rises" in same.measured
+    # an eye that grows as beta drops: the opposite of the paper
+    assert study(lambda b: 80 - 40 * b).verdict == "does not hold"
+    # a record without the sensitivity columns, or without three betas in a series: cannot tell
+    assert study(lambda b: 30.0, drop=["slow_area_f15"]).verdict == "cannot tell (13 runs; no slow_area)"
+    two = study(lambda b: 30 + 60 * b, keep=lambda r: r["beta"] < 1)
+    assert two.verdict.startswith("cannot tell") and "need 3 values of beta" in two.verdict
 
 
 def test_the_far_surface_is_read_on_the_same_columns_at_every_pipe():

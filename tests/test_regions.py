@@ -46,11 +46,14 @@ def test_a_bed_turning_with_the_drum_is_all_plug_and_slow_only_near_the_axis():
     bed = sec["solid_fraction"] > 0
     r = np.hypot(sec["x"], sec["y"])
     assert reg.material_area == pytest.approx(cells(bed))
-    assert reg.plug_area == pytest.approx(reg.material_area) and reg.plug_band_area == pytest.approx(0.0)
+    assert reg.plug_area == pytest.approx(reg.material_area)
+    assert reg.plug_radius == pytest.approx(r[bed].mean())
     # rigid rotation moves at omega r: slow exactly where r < f Rd
-    assert reg.slow_area == pytest.approx(cells(bed & (r < CORE_SPEED_FRACTION * RD)))
+    eye = bed & (r < CORE_SPEED_FRACTION * RD)
+    assert reg.slow_area == pytest.approx(cells(eye)) and reg.slow_radius == pytest.approx(r[eye].mean())
     assert 0 < reg.slow_area < 0.1 * reg.material_area
-    assert reg.slow_band_area == pytest.approx(reg.material_area - reg.slow_area)
+    assert reg.band_area == pytest.approx(reg.material_area - reg.slow_area)
+    assert reg.slow_share == pytest.approx(reg.slow_area / reg.material_area)
 
 
 def test_a_bed_at_rest_is_all_slow_and_a_plug_only_near_the_axis():
@@ -88,16 +91,36 @@ def test_a_cell_without_a_velocity_is_not_material():
     assert full.material_area - bed_regions(sec, BULK, OMEGA, RD).material_area == pytest.approx(7 * CELL**2)
 
 
-def test_the_exact_cell_is_used_when_given():
+def test_the_eye_is_read_on_the_mean_velocity_not_the_mean_speed():
+    """Fluctuating grains keep the mean |v| up where the mean velocity cancels: the eye is the latter."""
+    sec = section_map(lower_half, at_rest)
+    sec["speed"] = np.where(sec["solid_fraction"] > 0, OMEGA * RD, np.nan)  # fast grains, no mean motion
+    reg = bed_regions(sec, BULK, OMEGA, RD)
+    assert reg.material_area > 0 and reg.slow_area == pytest.approx(reg.material_area)
+
+
+def test_the_exact_cell_is_used_when_given_and_a_wrong_one_refused():
     sec = section_map(lower_half, rigid)
     n = bed_regions(sec, BULK, OMEGA, RD).material_area / CELL**2
-    assert bed_regions(sec, BULK, OMEGA, RD, cell_size=0.01).material_area == pytest.approx(n * 1e-4)
+    exact = CELL * (1 + 1e-9)
+    assert bed_regions(sec, BULK, OMEGA, RD, cell_size=exact).material_area == pytest.approx(n * exact**2, rel=1e-12)
+    for bad in (0.01, 0.0, -CELL, math.nan):
+        with pytest.raises(ConfigError, match="cell_size="):
+            bed_regions(sec, BULK, OMEGA, RD, cell_size=bad)
 
 
-def test_as_dict_has_both_bands():
+def test_an_empty_zone_has_no_radius_and_no_material_no_share():
+    sec = section_map(lower_half, lambda x, y: (np.full_like(x, 5.0), np.zeros_like(x)))  # everything fast
+    reg = bed_regions(sec, BULK, OMEGA, RD)
+    assert reg.slow_area == 0 and math.isnan(reg.slow_radius) and reg.plug_area == 0 and math.isnan(reg.plug_radius)
+    empty = bed_regions(section_map(lambda x, y: np.zeros_like(x), rigid), BULK, OMEGA, RD)
+    assert empty.material_area == 0 and math.isnan(empty.slow_share)
+
+
+def test_as_dict_has_the_band_and_the_share():
     d = bed_regions(section_map(lower_half, rigid), BULK, OMEGA, RD).as_dict()
-    assert d["slow_band_area"] == pytest.approx(d["material_area"] - d["slow_area"])
-    assert d["plug_band_area"] == pytest.approx(d["material_area"] - d["plug_area"])
+    assert d["band_area"] == pytest.approx(d["material_area"] - d["slow_area"])
+    assert d["slow_share"] == pytest.approx(d["slow_area"] / d["material_area"])
     assert d["speed_fraction"] == CORE_SPEED_FRACTION
 
 
@@ -110,7 +133,8 @@ def test_bad_limits_are_refused(kwargs, word):
         bed_regions(section_map(lower_half, rigid), BULK, OMEGA, RD, **kwargs)
 
 
-@pytest.mark.parametrize("bulk, omega, word", [(0.0, OMEGA, "bulk=0.0"), (BULK, -1.0, "omega=-1.0")])
+@pytest.mark.parametrize("bulk, omega, word", [(0.0, OMEGA, "bulk=0.0"), (BULK, -1.0, "omega=-1.0"),
+                                              (True, OMEGA, "bulk=True")])
 def test_bad_scales_are_refused(bulk, omega, word):
     with pytest.raises(ConfigError, match=word.replace(".", r"\.")):
         bed_regions(section_map(lower_half, rigid), bulk, omega, RD)

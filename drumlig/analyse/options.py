@@ -93,9 +93,10 @@ class AnalysisOptions:
         the repose fit's surface at half the bulk. Read off the stored section map, so, like
         ``layer``, it keys no cache.
     central_speed_fraction : float
-        The speed limit of the bed's central zone, a fraction of the wall's speed omega Rd
-        (:mod:`drumlig.analyse.regions`; the ``central_*`` summary columns), in (0, 1). The
-        material is read at ``outline_threshold``. Read off the stored map: it keys no cache.
+        The speed limit of the bed's central zone (the slow eye) and of the drum's plug, a
+        fraction of the wall's speed omega Rd (:mod:`drumlig.analyse.regions`; the ``central_*``
+        summary columns), in (0, 1). The material is read at ``outline_threshold``. Read off the
+        stored map: it keys no cache.
     """
 
     voxel_size: float | None = None

@@ -182,11 +182,13 @@ class RunAnalysis:
 
     @property
     def regions(self) -> BedRegions | None:
-        """The bed's central zone in its two readings (:func:`drumlig.analyse.regions.bed_regions`,
-        at ``options.central_speed_fraction``, the material at ``options.outline_threshold``).
+        """The bed's central zone (the slow eye), its band and the drum's plug
+        (:func:`drumlig.analyse.regions.bed_regions`, at ``options.central_speed_fraction``, the
+        material at ``options.outline_threshold``).
         None without the map's bulk or the drum's radius and speed: never fails an analysis."""
         run, bulk = self.record.get("run", {}), self.repose.get("bulk")
-        if not all(isinstance(v, (int, float)) for v in (run.get("drum_radius"), run.get("omega"), bulk)):
+        values = (run.get("drum_radius"), run.get("omega"), bulk)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             return None
         cell = self.record.get("resolved", {}).get("section_cell")
         try:
@@ -194,7 +196,7 @@ class RunAnalysis:
                                speed_fraction=self.options.central_speed_fraction,
                                threshold=self.options.outline_threshold,
                                cell_size=cell if isinstance(cell, float) else None)
-        except (KeyError, ValueError, AnalysisError):  # ConfigError is a ValueError
+        except (KeyError, TypeError, ValueError, AnalysisError):  # ConfigError is a ValueError
             return None
 
     @property
@@ -282,11 +284,12 @@ def _outline_row(outline: dict[str, Any] | None, repose: dict[str, Any]) -> dict
 
 
 def _central_row(regions: BedRegions | None) -> dict[str, float]:
-    """The central-zone columns of a summary row (m^2; NaN without a map)."""
-    keys = ("material_area", "central_slow_area", "central_plug_area")
+    """The central-zone columns of a summary row (areas m^2, radii m; NaN without a map)."""
+    keys = ("material_area", "central_slow_area", "central_slow_radius", "central_plug_area", "central_plug_radius")
     if regions is None:
         return dict.fromkeys(keys, math.nan)
-    return dict(zip(keys, (regions.material_area, regions.slow_area, regions.plug_area)))
+    return dict(zip(keys, (regions.material_area, regions.slow_area, regions.slow_radius, regions.plug_area,
+                           regions.plug_radius)))
 
 
 def _renewal_row(summary: dict[str, Any] | None) -> dict[str, float]:
