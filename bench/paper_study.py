@@ -756,12 +756,17 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
         label = f"{config} {rpm:g} rpm beta {beta:g}"
         if len(grp) >= 2:
             if grp["regime"].nunique() > 1 or unsure.all():
-                found, settled = done_higher.get(_point_key(config, rpm, beta), ("", False))
+                found, settled, ran = done_higher.get(_point_key(config, rpm, beta), ("", False, frozenset()))
+                # every preset above the campaign's run and none certain: nothing higher is left to run
+                exhausted = bool(found) and not settled and set(presets_above(own)) <= ran
                 # at a named preset, a call there is done; for progress only a certain call settles the point
-                done = bool(found) and (at_fidelity is not None or settled)
+                done = bool(found) and (at_fidelity is not None or settled or exhausted)
                 status = "rerun at a higher fidelity" + (f" -> {at_fidelity}" if at_fidelity else "")
                 if found:
                     status = f"run at {found}" + ("" if done else f"; still uncertain: {status}")
+                if exhausted:
+                    status += ("; uncertain at every preset above the campaign's: the regime's two criteria part "
+                               "here (docs/regime.md), a point on a boundary")
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
                              f"{' (all uncertain)' if unsure.all() else ''}: {status}")
                 if at_fidelity and not done:
@@ -778,10 +783,10 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
 
 
 def _higher_calls(higher: pd.DataFrame | None, fidelity: str | None,
-                  own: set[str] = frozenset()) -> dict[tuple, tuple[str, bool]]:
+                  own: set[str] = frozenset()) -> dict[tuple, tuple[str, bool, frozenset[str]]]:
     """The points ``higher`` has a call for (at ``fidelity``, or at any but the campaign's own
-    fidelities ``own`` with None), each with its calls as text ("standard: BF (uncertain)") and
-    whether one of them is certain."""
+    fidelities ``own`` with None), each with its calls as text ("standard: BF (uncertain)"),
+    whether one of them is certain, and the presets they were run at."""
     if higher is None or higher.empty:
         return {}
     found: dict[tuple, list] = {}
@@ -789,8 +794,20 @@ def _higher_calls(higher: pd.DataFrame | None, fidelity: str | None,
         fid = str(r.fidelity)
         if (fidelity is None and fid not in own) or fid == fidelity:
             found.setdefault(_point_key(r.config, r.rpm, r.beta), []).append(
-                (f"{fid}: {r.regime}{'' if r.certain else ' (uncertain)'}", bool(r.certain)))
-    return {k: ("; ".join(t for t, _ in v), any(c for _, c in v)) for k, v in found.items()}
+                (f"{fid}: {r.regime}{'' if r.certain else ' (uncertain)'}", bool(r.certain), fid))
+    return {k: ("; ".join(t for t, _, _ in v), any(c for _, c, _ in v), frozenset(f for _, _, f in v))
+            for k, v in found.items()}
+
+
+def presets_above(fidelities: Iterable[str]) -> list[str]:
+    """drumlig's presets above the highest of ``fidelities`` (draft < fast < standard < paper):
+    what a point uncertain at those can still be rerun at. Labels with knobs ("fast +x=1") count
+    as their preset; none known: all presets."""
+    from drumlig.render.fidelity import FIDELITIES
+
+    ladder = list(FIDELITIES)
+    ranks = [ladder.index(f.split()[0]) for f in fidelities if f.split() and f.split()[0] in ladder]
+    return ladder[max(ranks) + 1:] if ranks else ladder
 
 
 # ----------------------------------------------------------------------------------- per point

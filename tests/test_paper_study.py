@@ -948,3 +948,21 @@ def test_repose_wall_bench_redoes_the_fit_through_the_wall(tmp_path):
     (run / "analysis" / "repose.json").write_text(__import__("json").dumps({k: v for k, v in repose.items()
                                                                              if k not in ("x_wall", "y_wall")}))
     assert rw.compare(run) is None
+
+
+def test_a_point_uncertain_at_every_higher_preset_is_a_boundary_point():
+    assert ps.presets_above({"fast"}) == ["standard", "paper"]
+    assert ps.presets_above({"draft +mixing_rule=min_angle", "standard"}) == ["paper"]
+    assert ps.presets_above({"paper"}) == [] and ps.presets_above(set()) == ["draft", "fast", "standard", "paper"]
+    rows = [row(beta=b, uncertain=True, seed=s, fidelity="fast") for b in (1.0, 2.0) for s in (10007, 20011)]
+    higher = pd.DataFrame([row(beta=2.0, uncertain=True, fidelity="standard")])
+    _, lines = ps.rerun_selection(pd.DataFrame(rows), higher=higher)
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 2  # paper is left for beta 2
+    both = pd.concat([higher, pd.DataFrame([row(beta=2.0, uncertain=True, fidelity="paper", regime="MD")])])
+    tables, lines = ps.rerun_selection(pd.DataFrame(rows), higher=both)
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 1
+    line = next(l for l in lines if "beta 2" in l)
+    assert "run at standard: BF (uncertain); paper: MD (uncertain)" in line and "criteria part" in line
+    # asked for paper, the point has its paper run: nothing to render for it
+    tables, _ = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="paper", higher=both)
+    assert [t["fill"]["beta"] for t in tables] == [1.0]
