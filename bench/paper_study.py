@@ -2230,6 +2230,85 @@ def froude_effect(baseline: Study, s_low: float = S_LOW, floor: float | None = N
                                        "gap_to_mu", "regimes", "moves", "verdict"])
 
 
+#: The under shares at which :func:`threshold_effect` reads a column's fall to Monoflow-up: the
+#: rule's own (0.1) and three looser ones a by-eye call might use.
+MU_LEVELS = (0.1, 0.2, 0.3, 0.4)
+#: The fills where the paper has Monoflow-up ("beta > 1") that the grid runs.
+PAPER_MU_BETAS = (1.5, 2.0)
+
+
+def threshold_effect(baseline: Study, levels: Sequence[float] = MU_LEVELS) -> pd.DataFrame:
+    """The classifier's Monoflow-up threshold as a cause, read off the campaign's columns: per
+    (pipe, speed) column whose under share falls below the rule's threshold (the first level),
+    the beta where s first falls through each level as beta rises (on a straight line between
+    the two betas either side; seeds averaged), and s at the paper's Monoflow-up fills. Not a
+    change to the rule: how far a looser Monoflow-up call would move the boundary."""
+    bs = _share_column(baseline.summary)
+    if bs.empty:
+        return pd.DataFrame()
+    pts = _share_points(bs, ["config", "rpm", "beta"], pooled_spread(bs["under_share_rev_std"]))
+    rows = []
+    for (config, rpm), col in pts.groupby(["config", "rpm"], sort=True):
+        col = col.dropna(subset=["under_share"]).sort_values("beta")
+        b, sh = col["beta"].to_numpy(float), col["under_share"].to_numpy(float)
+        crossings = {level: _first_fall(b, sh, level) for level in levels}
+        if not np.isfinite(crossings[levels[0]]):
+            continue
+        at = {pb: (float(sh[np.isclose(b, pb)][0]) if np.isclose(b, pb).any() else math.nan) for pb in PAPER_MU_BETAS}
+        rows.append({"config": config, "rpm": rpm, "betas": len(b),
+                     **{f"beta_at_{level:g}": v for level, v in crossings.items()},
+                     **{f"s_at_{pb:g}": v for pb, v in at.items()}})
+    return pd.DataFrame(rows)
+
+
+def _first_fall(beta: np.ndarray, share: np.ndarray, level: float) -> float:
+    """The beta where ``share`` first falls through ``level`` as beta rises, on the line between the
+    two betas either side; NaN where it never does, or is already below at the lowest beta."""
+    for i in range(len(beta) - 1):
+        if share[i] >= level > share[i + 1]:
+            return float(beta[i] + (share[i] - level) / (share[i] - share[i + 1]) * (beta[i + 1] - beta[i]))
+    return math.nan
+
+
+def _columns_named(columns: pd.DataFrame) -> str:
+    return ", ".join(f"{d['config']} {d['rpm']:g} rpm" for _, d in columns.iterrows())
+
+
+def threshold_markdown(effect: pd.DataFrame, levels: Sequence[float] = MU_LEVELS) -> list[str]:
+    """The threshold section of the cause table (lines of Markdown; none without a column)."""
+    if effect.empty:
+        return []
+    head = " | ".join(f"s falls through {level:g} at β" for level in levels)
+    out = ["## The classifier's Monoflow-up threshold, from the campaign's columns", "",
+           f"drumlig calls Monoflow-up where the under share s is below {levels[0]:g}; the paper called it by eye. Not a",
+           "change to the rule: in each column that reaches Monoflow-up, the beta where s falls through looser",
+           "thresholds (on the line between the betas either side, seeds averaged), and s at the fills where the",
+           "paper has Monoflow-up. A by-eye call that put the boundary at the paper's beta > 1 would have to call",
+           "Monoflow-up a flow with that share of it passing under the pipe.", "",
+           f"| pipe | rpm | betas | {head} | "
+           + " | ".join(f"s at β {pb:g}" for pb in PAPER_MU_BETAS) + " |",
+           "|---|---|---|" + "---|" * (len(levels) + len(PAPER_MU_BETAS))]
+    for _, d in effect.iterrows():  # the columns' names hold dots: no itertuples
+        cells = [("n/a" if not np.isfinite(d[f"beta_at_{level:g}"]) else f"{d[f'beta_at_{level:g}']:.2f}")
+                 for level in levels]
+        cells += [("-" if not np.isfinite(d[f"s_at_{pb:g}"]) else f"{d[f's_at_{pb:g}']:.3f}") for pb in PAPER_MU_BETAS]
+        out.append(f"| {d['config']} | {d['rpm']:g} | {int(d['betas'])} | " + " | ".join(cells) + " |")
+    first = effect[f"s_at_{PAPER_MU_BETAS[0]:g}"]
+    loose = effect[first >= levels[-1]]
+    out += [""]
+    if first.notna().any():
+        out.append(f"At β {PAPER_MU_BETAS[0]:g}, the lowest fill where the paper has Monoflow-up, s is "
+                   f"{first.min():.3f} to {first.max():.3f}. "
+                   + (f"In {len(loose)} of {len(effect)} columns ({_columns_named(loose)}) it is {levels[-1]:g} or more "
+                      f"({loose[first.name].min():.3f}-{loose[first.name].max():.3f}): a Monoflow-up call there "
+                      "would call a near-even split of the flow 'over the pipe only', so no threshold explains "
+                      "the paper's boundary in them. " if len(loose) else "")
+                   + (f"Below {levels[0]:g} (the rule's own Monoflow-up) at β {PAPER_MU_BETAS[0]:g}: "
+                      f"{_columns_named(effect[first < levels[0]])}." if (first < levels[0]).any() else ""))
+    out.append("")
+    return out
+
+
 #: The arc of the under-arc check: the bottom half only, so that the clockwise motion on the front
 #: of the top half (where the incoming flow splits) is not counted as flow under the pipe.
 BOTTOM_ARC = (180.0, 360.0)
@@ -2333,7 +2412,7 @@ def _pm(v: float, e: float, digits: int = 3, signed: bool = False) -> str:
 
 def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | None = None,
                     s_low: float = S_LOW, s_high: float = S_HIGH, froude_fx: pd.DataFrame | None = None,
-                    arc_check: pd.DataFrame | None = None) -> str:
+                    arc_check: pd.DataFrame | None = None, threshold_fx: pd.DataFrame | None = None) -> str:
     """The cause table: one row per cause, what it does to the under share at each point run, the
     iso-share shift in beta it implies, and the boundary shifts where a boundary is bracketed."""
     lines = ["| cause | change | point | call (baseline → cause) | under share s (baseline → cause) | ds | "
@@ -2395,6 +2474,8 @@ def causes_markdown(shares: pd.DataFrame, bounds: pd.DataFrame, cpu_s: float | N
         out += froude_markdown(froude_fx, s_low)
     if arc_check is not None:
         out += under_arc_markdown(arc_check, s_low=s_low)
+    if threshold_fx is not None:
+        out += threshold_markdown(threshold_fx)
     if cpu_s:
         out += [f"Engine CPU of the cause runs: {cpu_s:.0f} core-s ({cpu_s / 3600:.2f} core-h).", ""]
     return "\n".join(out)
@@ -2652,7 +2733,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
                                float(np.nansum(cpu)) if cpu is not None else None,
                                froude_fx=froude_effect(baseline, floor=share_floor(cause_study, baseline)),
-                               arc_check=under_arc_check(baseline))
+                               arc_check=under_arc_check(baseline), threshold_fx=threshold_effect(baseline))
         print(text)
         if a.out:
             write_atomic(Path(a.out), text)

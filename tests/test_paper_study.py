@@ -966,3 +966,25 @@ def test_a_point_uncertain_at_every_higher_preset_is_a_boundary_point():
     # asked for paper, the point has its paper run: nothing to render for it
     tables, _ = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="paper", higher=both)
     assert [t["fill"]["beta"] for t in tables] == [1.0]
+
+
+def test_the_threshold_effect_reads_where_s_falls_through_each_level(tmp_path):
+    # C2 20 rpm: s falls linearly from 0.5 at beta 1 to 0.0 at beta 3 (0.25 per unit beta), two seeds at beta 2
+    shares = {1.0: 0.5, 1.5: 0.375, 2.0: 0.25, 3.0: 0.0}
+    rows = [row(beta=b, under_share=v, under_share_rev_std=0.005, regime="MU" if v < 0.1 else "BF")
+            for b, v in shares.items()]
+    rows.append(row(beta=2.0, under_share=0.25, under_share_rev_std=0.005, seed=20011))
+    rows += [row(config="C3", beta=b, under_share=0.5) for b in (1.0, 2.0)]  # never reaches MU: left out
+    fx = ps.threshold_effect(study_of(rows, tmp_path))
+    assert list(fx["config"]) == ["C2"]
+    r = fx.iloc[0]
+    for level in ps.MU_LEVELS:
+        assert r[f"beta_at_{level:g}"] == pytest.approx(1.0 + (0.5 - level) / 0.25)
+    assert r["s_at_1.5"] == pytest.approx(0.375) and r["s_at_2"] == pytest.approx(0.25)
+    text = "\n".join(ps.threshold_markdown(fx))
+    assert "| C2 | 20 | 4 | 2.60 | 2.20 | 1.80 | 1.40 | 0.375 | 0.250 |" in text
+    assert "At β 1.5, the lowest fill where the paper has Monoflow-up, s is 0.375 to 0.375." in text
+    assert "near-even split" not in text  # 0.375 < 0.4
+    assert ps.threshold_markdown(pd.DataFrame()) == []
+    high = ps.threshold_markdown(fx.assign(**{"s_at_1.5": 0.45}))
+    assert "In 1 of 1 columns (C2 20 rpm) it is 0.4 or more (0.450-0.450): a Monoflow-up call" in "\n".join(high)
