@@ -2009,6 +2009,9 @@ CAUSES: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "fricangle": ("the paper's friction values read as Yade friction angles in radians (Yade's FrictMat.frictionAngle "
                   "is one): contact coefficients tan 0.7 = 0.842 for glass and tan 0.8 = 1.030 for the wall, instead of "
                   "0.7 and 0.8", {"particles": {"material": {"friction": 0.8423}}, "wall": {"friction": 1.0296}}),
+    "stillh0": ("h0 read as the height of the still poured bed (the paper's 'initial height of the packing'): "
+                "the bead count at its bulk packing 0.59 instead of the turning bed's 0.55 (fill.bed_packing), about "
+                "1.6 bead diameters higher at equal beta", {"fill": {"bed_packing": 0.59}}),
     "fr": ("the Froude numbers the paper's Figs. 7-9 quote (0.134, 0.274) instead of the grid's", {}),
 }
 CAUSE_CONFIGS = ("C1", "C2")
