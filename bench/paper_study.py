@@ -59,7 +59,8 @@ from drumlig.analyse.regions import CORE_SPEED_FRACTION, bed_regions
 from drumlig.analyse.surface import outline_gap, outline_of_map, shape_of_repose
 from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
-from drumlig.render.fidelity import get_fidelity
+from drumlig.render.fidelity import FIDELITIES, get_fidelity
+from drumlig.render.geometry import bed_area
 
 # ----------------------------------------------------------------------------------- the plan
 
@@ -247,9 +248,16 @@ def _cpu_unrecorded(status: dict[str, Any] | None) -> float:
     of this engine keeps its core busy. Kept apart from ``cpu_s``, which is measured."""
     if not status:
         return 0.0
-    sessions = [status] + list(status.get("history") or [])
-    return float(sum(float(s.get("wall_time_s") or 0.0) * int(s.get("np") or 1)
-                     for s in sessions if s.get("cpu_time_s") is None))
+    # the current session of a folder still running has no CPU time yet either: not a lost one
+    current = [] if status.get("state") == "running" else [status]
+    total = 0.0
+    for s in current + list(status.get("history") or []):
+        if not isinstance(s, dict) or s.get("cpu_time_s") is not None:
+            continue
+        wall, ranks = pd.to_numeric(pd.Series([s.get("wall_time_s"), s.get("np")]), errors="coerce")
+        if np.isfinite(wall):
+            total += float(wall) * (int(ranks) if np.isfinite(ranks) and ranks >= 1 else 1)
+    return total
 
 
 def _unrecorded_total(df: pd.DataFrame) -> float:
@@ -758,15 +766,15 @@ def rerun_selection(summary: pd.DataFrame, seed: int = SECOND_SEED, at_fidelity:
             if grp["regime"].nunique() > 1 or unsure.all():
                 found, settled, ran = done_higher.get(_point_key(config, rpm, beta), ("", False, frozenset()))
                 # every preset above the campaign's run and none certain: nothing higher is left to run
-                exhausted = bool(found) and not settled and set(presets_above(own)) <= ran
+                exhausted = bool(found) and not settled and not presets_above(set(own) | ran)
                 # at a named preset, a call there is done; for progress only a certain call settles the point
                 done = bool(found) and (at_fidelity is not None or settled or exhausted)
                 status = "rerun at a higher fidelity" + (f" -> {at_fidelity}" if at_fidelity else "")
                 if found:
                     status = f"run at {found}" + ("" if done else f"; still uncertain: {status}")
                 if exhausted:
-                    status += ("; uncertain at every preset above the campaign's: the regime's two criteria part "
-                               "here (docs/regime.md), a point on a boundary")
+                    status += ("; uncertain up to the highest preset, so a point on a boundary: its calls' "
+                               "reasons say why (docs/regime.md)")
                 lines.append(f"{label}: seeds {sorted(seeds)} give {'/'.join(grp['regime'])}"
                              f"{' (all uncertain)' if unsure.all() else ''}: {status}")
                 if at_fidelity and not done:
@@ -803,8 +811,6 @@ def presets_above(fidelities: Iterable[str]) -> list[str]:
     """drumlig's presets above the highest of ``fidelities`` (draft < fast < standard < paper):
     what a point uncertain at those can still be rerun at. Labels with knobs ("fast +x=1") count
     as their preset; none known: all presets."""
-    from drumlig.render.fidelity import FIDELITIES
-
     ladder = list(FIDELITIES)
     ranks = [ladder.index(f.split()[0]) for f in fidelities if f.split() and f.split()[0] in ladder]
     return ladder[max(ranks) + 1:] if ranks else ladder
@@ -1091,11 +1097,13 @@ def _central_claim(layers: pd.DataFrame | None, n_runs: int) -> Claim:
             "solid fraction); 'rises' (the share shrinking as beta drops, the band's growing) needs the slope beyond "
             "2 standard errors of 0; rule revised on 2026-12-25 after a review, before it the two frames voted "
             "by area (docs/paper-study.md)")
-    if layers is None or not set(CENTRAL_COLUMNS) <= set(layers.columns) or not layers["slow_area"].notna().any():
-        why = ("the record has no slow_area: collect reads it from a run folder's section map (analyse and collect "
+    missing = [c for c in CENTRAL_COLUMNS if layers is None or c not in layers.columns]
+    if missing or not layers["slow_area"].notna().any():
+        what = missing[0] if missing else "slow_area"
+        why = (f"the record has no {what}: collect reads it from a run folder's section map (analyse and collect "
                "the runs again while their folders exist)")
         return Claim("central_beta", "3.1", CENTRAL_TEXT, "Fig. 2, Appendix A", "not measured: " + why,
-                     _cannot(n_runs, "no slow_area"), test)
+                     _cannot(n_runs, f"no {what}"), test)
     sel = layers[certain(layers["uncertain"]) & layers["regime"].isin(REGIMES)].dropna(subset=["slow_area"])
     sel = sel[sel["material_area"] > 0]
     cols = [c for c in layers.columns if c in CENTRAL_COLUMNS or c.startswith(("plug_", "slow_radius"))]
@@ -2010,8 +2018,9 @@ CAUSES: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
                   "is one): contact coefficients tan 0.7 = 0.842 for glass and tan 0.8 = 1.030 for the wall, instead of "
                   "0.7 and 0.8", {"particles": {"material": {"friction": 0.8423}}, "wall": {"friction": 1.0296}}),
     "stillh0": ("h0 read as the height of the still poured bed (the paper's 'initial height of the packing'): "
-                "the bead count at its bulk packing 0.59 instead of the turning bed's 0.55 (fill.bed_packing), about "
-                "1.6 bead diameters higher at equal beta", {"fill": {"bed_packing": 0.59}}),
+                "the bead count at its bulk packing 0.59 instead of the turning bed's 0.55 (fill.bed_packing), "
+                "1.2-3 bead diameters higher at equal beta (1.6 at C2 beta 1); fills whose turning bed would "
+                "crowd the drum left out", {"fill": {"bed_packing": 0.59}}),
     "fr": ("the Froude numbers the paper's Figs. 7-9 quote (0.134, 0.274) instead of the grid's", {}),
 }
 CAUSE_CONFIGS = ("C1", "C2")
@@ -2026,7 +2035,7 @@ def cause_points() -> list[dict[str, Any]]:
             speeds = [("fr", {"froude": f}) for f in (0.134, 0.274)] if cause == "fr" else [("rpm", {"rpm": CAUSE_RPM})]
             for tag, motion in speeds:
                 for b in CAUSE_BETAS:
-                    if not fits(config, b):
+                    if not fits(config, b) or not _turning_bed_fits(config, b, change):
                         continue
                     t = {"name": f"cause-{cause}_{config}_{tag}{_tag(next(iter(motion.values())))}_b{b:.2f}",
                          "geometry": {"config": config}, "motion": dict(motion), "fill": {"beta": b}}
@@ -2034,6 +2043,24 @@ def cause_points() -> list[dict[str, Any]]:
                         t.setdefault(s, {}).update(v)
                     tables.append(t)
     return tables
+
+
+#: The largest share of the pipe-drum annulus a cause's bed may need when it turns, at the
+#: turning packing 0.55 (docs/deck.md): a fuller drum has no free surface to call a regime on.
+MAX_TURNING_FILL = 0.97
+TURNING_PACKING = 0.55
+
+
+def _turning_bed_fits(config: str, beta: float, change: dict[str, dict[str, Any]]) -> bool:
+    """Whether a cause that counts its beads at another ``fill.bed_packing`` leaves the turning bed
+    room for a surface: its area at the turning packing within :data:`MAX_TURNING_FILL` of the
+    annulus. Causes that keep the count's packing always fit where the campaign's point does."""
+    packing = change.get("fill", {}).get("bed_packing")
+    if packing is None:
+        return True
+    rp = DRUM_RADIUS / CONFIGS[config]
+    annulus = bed_area(DRUM_RADIUS, rp, DRUM_RADIUS)
+    return packing / TURNING_PACKING * bed_area(DRUM_RADIUS, rp, beta * rp) <= MAX_TURNING_FILL * annulus
 
 
 def cause_shifts(cause_study: Study, baseline: Study) -> pd.DataFrame:
@@ -2242,10 +2269,11 @@ PAPER_MU_BETAS = (1.5, 2.0)
 
 def threshold_effect(baseline: Study, levels: Sequence[float] = MU_LEVELS) -> pd.DataFrame:
     """The classifier's Monoflow-up threshold as a cause, read off the campaign's columns: per
-    (pipe, speed) column whose under share falls below the rule's threshold (the first level),
-    the beta where s first falls through each level as beta rises (on a straight line between
-    the two betas either side; seeds averaged), and s at the paper's Monoflow-up fills. Not a
-    change to the rule: how far a looser Monoflow-up call would move the boundary."""
+    (pipe, speed) column whose under share falls below any of ``levels``, the beta where s first
+    falls through each level as beta rises (on a straight line between the two betas either side;
+    seeds averaged; -inf where the column's lowest beta is already below it, NaN where it never
+    gets below), and s at the paper's Monoflow-up fills. Not a change to the rule: how far a looser
+    Monoflow-up call would move the boundary."""
     bs = _share_column(baseline.summary)
     if bs.empty:
         return pd.DataFrame()
@@ -2255,22 +2283,31 @@ def threshold_effect(baseline: Study, levels: Sequence[float] = MU_LEVELS) -> pd
         col = col.dropna(subset=["under_share"]).sort_values("beta")
         b, sh = col["beta"].to_numpy(float), col["under_share"].to_numpy(float)
         crossings = {level: _first_fall(b, sh, level) for level in levels}
-        if not np.isfinite(crossings[levels[0]]):
+        if all(np.isnan(v) for v in crossings.values()):
             continue
         at = {pb: (float(sh[np.isclose(b, pb)][0]) if np.isclose(b, pb).any() else math.nan) for pb in PAPER_MU_BETAS}
-        rows.append({"config": config, "rpm": rpm, "betas": len(b),
+        rows.append({"config": config, "rpm": rpm, "betas": len(b), "beta_min": b[0], "beta_max": b[-1],
                      **{f"beta_at_{level:g}": v for level, v in crossings.items()},
                      **{f"s_at_{pb:g}": v for pb, v in at.items()}})
     return pd.DataFrame(rows)
 
 
 def _first_fall(beta: np.ndarray, share: np.ndarray, level: float) -> float:
-    """The beta where ``share`` first falls through ``level`` as beta rises, on the line between the
-    two betas either side; NaN where it never does, or is already below at the lowest beta."""
+    """The beta where ``share`` (ordered by ``beta``) first falls through ``level`` as beta rises,
+    on the line between the two betas either side; -inf where the lowest beta is already below
+    ``level`` (the fall lies below the betas run), NaN where share never gets below it."""
+    if share.size and share[0] < level:
+        return -math.inf
     for i in range(len(beta) - 1):
         if share[i] >= level > share[i + 1]:
             return float(beta[i] + (share[i] - level) / (share[i] - share[i + 1]) * (beta[i + 1] - beta[i]))
     return math.nan
+
+
+def _crossing_cell(beta: float, lowest: float, highest: float) -> str:
+    if np.isnan(beta):
+        return f"> {highest:g} (not reached)"
+    return f"< {lowest:g}" if np.isinf(beta) else f"{beta:.2f}"
 
 
 def _columns_named(columns: pd.DataFrame) -> str:
@@ -2284,16 +2321,16 @@ def threshold_markdown(effect: pd.DataFrame, levels: Sequence[float] = MU_LEVELS
     head = " | ".join(f"s falls through {level:g} at β" for level in levels)
     out = ["## The classifier's Monoflow-up threshold, from the campaign's columns", "",
            f"drumlig calls Monoflow-up where the under share s is below {levels[0]:g}; the paper called it by eye. Not a",
-           "change to the rule: in each column that reaches Monoflow-up, the beta where s falls through looser",
-           "thresholds (on the line between the betas either side, seeds averaged), and s at the fills where the",
+           f"change to the rule: in each column where s gets below {levels[-1]:g}, the beta where s first falls through",
+           "each threshold (on the line between the betas either side, seeds averaged; '<' where it is below at",
+           "the column's lowest beta run, '>' where it never gets below), and s at the fills where the",
            "paper has Monoflow-up. A by-eye call that put the boundary at the paper's beta > 1 would have to call",
            "Monoflow-up a flow with that share of it passing under the pipe.", "",
            f"| pipe | rpm | betas | {head} | "
            + " | ".join(f"s at β {pb:g}" for pb in PAPER_MU_BETAS) + " |",
            "|---|---|---|" + "---|" * (len(levels) + len(PAPER_MU_BETAS))]
     for _, d in effect.iterrows():  # the columns' names hold dots: no itertuples
-        cells = [("n/a" if not np.isfinite(d[f"beta_at_{level:g}"]) else f"{d[f'beta_at_{level:g}']:.2f}")
-                 for level in levels]
+        cells = [_crossing_cell(d[f"beta_at_{level:g}"], d["beta_min"], d["beta_max"]) for level in levels]
         cells += [("-" if not np.isfinite(d[f"s_at_{pb:g}"]) else f"{d[f's_at_{pb:g}']:.3f}") for pb in PAPER_MU_BETAS]
         out.append(f"| {d['config']} | {d['rpm']:g} | {int(d['betas'])} | " + " | ".join(cells) + " |")
     first = effect[f"s_at_{PAPER_MU_BETAS[0]:g}"]
@@ -2304,10 +2341,15 @@ def threshold_markdown(effect: pd.DataFrame, levels: Sequence[float] = MU_LEVELS
                    f"{first.min():.3f} to {first.max():.3f}. "
                    + (f"In {len(loose)} of {len(effect)} columns ({_columns_named(loose)}) it is {levels[-1]:g} or more "
                       f"({loose[first.name].min():.3f}-{loose[first.name].max():.3f}): a Monoflow-up call there "
-                      "would call a near-even split of the flow 'over the pipe only', so no threshold explains "
-                      "the paper's boundary in them. " if len(loose) else "")
+                      f"would call a flow with that share of it under the pipe 'over the pipe only', so no threshold "
+                      "explains the paper's boundary in them. " if len(loose) else "")
+                   + "".join(f"Below {level:g} at β {PAPER_MU_BETAS[0]:g}: {_columns_named(sub)}. "
+                             for level, sub in ((lv, effect[(first < lv) & (first >= lo)])
+                                                for lo, lv in zip((0.0,) + tuple(levels[:-1]), levels))
+                             if level != levels[0] and len(sub))
                    + (f"Below {levels[0]:g} (the rule's own Monoflow-up) at β {PAPER_MU_BETAS[0]:g}: "
                       f"{_columns_named(effect[first < levels[0]])}." if (first < levels[0]).any() else ""))
+        out[-1] = out[-1].rstrip()
     out.append("")
     return out
 

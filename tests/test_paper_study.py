@@ -67,7 +67,7 @@ def test_rising_zone2_trend_holds_and_flat_zone1_holds(tmp_path):
     still = study_of(fr_rows(lambda r: 0.30, lambda r: 0.0), tmp_path, name="still.csv")
     assert verdict(still, "z2_moving").verdict == "does not hold"
     assert verdict(still, "curvy_fr").verdict == "cannot tell (12 runs; no outline_rms_far)"
-    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; no slow_area)"
+    assert verdict(still, "central_beta").verdict == "cannot tell (12 runs; no material_area)"
 
 
 def test_flat_zone2_does_not_hold_and_rising_zone1_breaks_no_trend(tmp_path):
@@ -330,6 +330,15 @@ def test_committed_causes_file_is_the_plan():
     assert {p.name.split("_")[0] for p in pts} == {f"cause-{c}" for c in ps.CAUSES}
 
 
+def test_a_cause_that_counts_more_beads_leaves_out_the_fills_that_crowd_the_drum():
+    names = {t["name"] for t in ps.cause_points()}
+    assert "cause-stillh0_C1_rpm20_b3.00" in names and "cause-stillh0_C1_rpm20_b4.00" not in names
+    assert "cause-slab_C1_rpm20_b4.00" in names  # the campaign's own count fits
+    # C1 beta 4 at 0.59: the turning bed needs more than the whole annulus
+    assert not ps._turning_bed_fits("C1", 4.0, {"fill": {"bed_packing": 0.59}})
+    assert ps._turning_bed_fits("C1", 4.0, {"fill": {"bed_packing": 0.55}})
+
+
 def test_grid_file_keeps_a_nested_section(tmp_path):
     """The friction-angle cause sets particles.material.friction: a nested table must reach the
     rendered scene, not a string of its dict."""
@@ -590,8 +599,8 @@ def test_collect_reads_run_folders(tmp_path):
     (run / "scene.toml").write_text((src / "scene.toml").read_text())
     (run / "analysis" / "ring_profile.csv").write_text((src / "ring_profile.csv").read_text())
     # a session killed with the machine records its wall time and ranks, not its CPU: kept apart
-    (run / "status.json").write_text('{"state": "done", "cpu_time_s": 100.0, "history": [{"cpu_time_s": 20.5}, '
-                                     '{"cpu_time_s": null, "wall_time_s": 570.0, "np": 2}]}')
+    (run / "status.json").write_text('{"state": "done", "cpu_time_s": 100.0, "history": [{"cpu_time_s": 20.5, '
+                                     '"wall_time_s": 30.0}, {"cpu_time_s": null, "wall_time_s": 570.0, "np": 2}]}')
     pd.DataFrame([row(run=run.name, rpm=20.0, beta=0.5)]).drop(columns=["seed"]).to_csv(runs / "summary.csv",
                                                                                         index=False)
     info = ps.collect(runs, tmp_path / "out")
@@ -863,7 +872,7 @@ def test_the_central_zone_claim_reads_the_eye_s_share(tmp_path):
     rows = [row(config=c, rpm=rpm, beta=b) for c in ("C1", "C3") for rpm in (30.0, 40.0) for b in (0.0, 0.5, 1.0)]
     rows.append(row(config="C1", rpm=20.0, beta=1.0, uncertain=True))
 
-    def study(eye, plug=lambda b: 400 + 200 * b, drop=(), keep=lambda r: True):
+    def study(eye, plug=lambda b: 400 + 200 * b, drop=(), keep=lambda r: True, flat35=False, empty=()):
         """Areas (cm^2) by beta: the material 700 + 140 beta, eye(beta) the slow eye, plug(beta)."""
         def areas(b):
             # scatter of 0.5 cm^2 orthogonal to a line in beta: it leaves each slope as given, with an error
@@ -872,8 +881,13 @@ def test_the_central_zone_claim_reads_the_eye_s_share(tmp_path):
                    "slow_radius": 0.06, "plug_area": 1e-4 * (plug(b) - noise), "plug_radius": 0.16}
             for sfx, f in ps.REGION_SENSITIVITY.items():
                 out[f"slow_area{sfx}"] = out["slow_area"] * f / 0.25
+            if flat35:  # the wider limit's eye a constant share: its own trend is flat
+                out["slow_area_f35"] = 0.1 * out["material_area"]
             return out
         layers = [{"run": r["run"], "layer_depth": 0.07, "reach": 0.8, **areas(r["beta"])} for r in rows if keep(r)]
+        for layer in layers:  # a map without material: left out, not divided by
+            if layer["run"] in empty:
+                layer.update(material_area=0.0, slow_area=0.0)
         pd.DataFrame(layers).drop(columns=list(drop)).to_csv(tmp_path / ps.LAYER_FILE, index=False)
         return verdict(study_of(rows, tmp_path), "central_beta")
 
@@ -891,8 +905,12 @@ def test_the_central_zone_claim_reads_the_eye_s_share(tmp_path):
     assert "the eye's area rises" in same.measured and "the band's rises" in same.measured
     # an eye that grows as beta drops: the opposite of the paper
     assert study(lambda b: 80 - 40 * b).verdict == "does not hold"
+    # the sensitivity is read on its own columns, and a map without material drops out
+    side = study(lambda b: 30 + 60 * b, flat35=True, empty=(rows[0]["run"],))
+    assert side.verdict == "holds" and "at 0.15 omega Rd rises; at 0.35 omega Rd flat" in side.measured
+    assert "11 of 13 runs" in side.measured
     # a record without the sensitivity columns, or without three betas in a series: cannot tell
-    assert study(lambda b: 30.0, drop=["slow_area_f15"]).verdict == "cannot tell (13 runs; no slow_area)"
+    assert study(lambda b: 30.0, drop=["slow_area_f15"]).verdict == "cannot tell (13 runs; no slow_area_f15)"
     two = study(lambda b: 30 + 60 * b, keep=lambda r: r["beta"] < 1)
     assert two.verdict.startswith("cannot tell") and "need 3 values of beta" in two.verdict
 
@@ -950,6 +968,16 @@ def test_repose_wall_bench_redoes_the_fit_through_the_wall(tmp_path):
     assert rw.compare(run) is None
 
 
+def test_unrecorded_cpu_counts_the_killed_sessions_only():
+    killed = {"cpu_time_s": None, "wall_time_s": 100.0, "np": 1}
+    assert ps._cpu_unrecorded({"state": "done", "cpu_time_s": 5.0, "wall_time_s": 9.0,
+                               "history": [killed, {**killed, "np": 3}, "junk", {"cpu_time_s": None}]}) == 400.0
+    # the session running now has no CPU time yet: not lost; a stopped one without it is
+    assert ps._cpu_unrecorded({"state": "running", "cpu_time_s": None, "wall_time_s": 50.0, "history": [killed]}) == 100.0
+    assert ps._cpu_unrecorded({"state": "killed", "cpu_time_s": None, "wall_time_s": 50.0, "np": "2"}) == 100.0
+    assert ps._cpu_unrecorded(None) == 0.0
+
+
 def test_a_point_uncertain_at_every_higher_preset_is_a_boundary_point():
     assert ps.presets_above({"fast"}) == ["standard", "paper"]
     assert ps.presets_above({"draft +mixing_rule=min_angle", "standard"}) == ["paper"]
@@ -962,7 +990,11 @@ def test_a_point_uncertain_at_every_higher_preset_is_a_boundary_point():
     tables, lines = ps.rerun_selection(pd.DataFrame(rows), higher=both)
     assert sum("rerun at a higher fidelity" in l for l in lines) == 1
     line = next(l for l in lines if "beta 2" in l)
-    assert "run at standard: BF (uncertain); paper: MD (uncertain)" in line and "criteria part" in line
+    assert "run at standard: BF (uncertain); paper: MD (uncertain)" in line and "a point on a boundary" in line
+    # a label with knobs counts as its preset, and a point run at the top preset alone is done too
+    knobs = pd.DataFrame([row(beta=2.0, uncertain=True, fidelity="paper +revolutions=3")])
+    _, lines = ps.rerun_selection(pd.DataFrame(rows), higher=knobs)
+    assert sum("rerun at a higher fidelity" in l for l in lines) == 1
     # asked for paper, the point has its paper run: nothing to render for it
     tables, _ = ps.rerun_selection(pd.DataFrame(rows), at_fidelity="paper", higher=both)
     assert [t["fill"]["beta"] for t in tables] == [1.0]
@@ -974,17 +1006,27 @@ def test_the_threshold_effect_reads_where_s_falls_through_each_level(tmp_path):
     rows = [row(beta=b, under_share=v, under_share_rev_std=0.005, regime="MU" if v < 0.1 else "BF")
             for b, v in shares.items()]
     rows.append(row(beta=2.0, under_share=0.25, under_share_rev_std=0.005, seed=20011))
-    rows += [row(config="C3", beta=b, under_share=0.5) for b in (1.0, 2.0)]  # never reaches MU: left out
+    rows += [row(config="C3", beta=b, under_share=0.5) for b in (1.0, 2.0)]  # never below 0.4: left out
+    rows += [row(config="C1", beta=b, under_share=v) for b, v in ((1.0, 0.5), (2.0, 0.25))]  # below 0.3, not 0.1
     fx = ps.threshold_effect(study_of(rows, tmp_path))
-    assert list(fx["config"]) == ["C2"]
-    r = fx.iloc[0]
+    assert list(fx["config"]) == ["C1", "C2"]
+    c1 = fx.iloc[0]
+    assert math.isnan(c1["beta_at_0.1"]) and c1["beta_at_0.3"] == pytest.approx(1.8)
+    r = fx.iloc[1]
     for level in ps.MU_LEVELS:
         assert r[f"beta_at_{level:g}"] == pytest.approx(1.0 + (0.5 - level) / 0.25)
     assert r["s_at_1.5"] == pytest.approx(0.375) and r["s_at_2"] == pytest.approx(0.25)
     text = "\n".join(ps.threshold_markdown(fx))
     assert "| C2 | 20 | 4 | 2.60 | 2.20 | 1.80 | 1.40 | 0.375 | 0.250 |" in text
+    assert "| C1 | 20 | 2 | > 2 (not reached) | > 2 (not reached) | 1.80 | 1.40 | - | 0.250 |" in text
     assert "At β 1.5, the lowest fill where the paper has Monoflow-up, s is 0.375 to 0.375." in text
     assert "near-even split" not in text  # 0.375 < 0.4
     assert ps.threshold_markdown(pd.DataFrame()) == []
-    high = ps.threshold_markdown(fx.assign(**{"s_at_1.5": 0.45}))
+    high = ps.threshold_markdown(fx.iloc[1:].assign(**{"s_at_1.5": 0.45}))
     assert "In 1 of 1 columns (C2 20 rpm) it is 0.4 or more (0.450-0.450): a Monoflow-up call" in "\n".join(high)
+    # the first fall, not a later one; a share at the level has not fallen through it; below from the start
+    beta = np.array([0.0, 1.0, 2.0, 3.0])
+    assert ps._first_fall(beta, np.array([0.5, 0.3, 0.45, 0.05]), 0.4) == pytest.approx(0.5)
+    assert ps._first_fall(beta, np.array([0.5, 0.4, 0.4, 0.0]), 0.4) == pytest.approx(2.0)  # leaves the level at 2
+    assert ps._first_fall(beta, np.array([0.05, 0.5, 0.3, 0.0]), 0.4) == -math.inf
+    assert math.isnan(ps._first_fall(beta, np.full(4, 0.5), 0.4))

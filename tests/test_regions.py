@@ -104,7 +104,7 @@ def test_the_exact_cell_is_used_when_given_and_a_wrong_one_refused():
     n = bed_regions(sec, BULK, OMEGA, RD).material_area / CELL**2
     exact = CELL * (1 + 1e-9)
     assert bed_regions(sec, BULK, OMEGA, RD, cell_size=exact).material_area == pytest.approx(n * exact**2, rel=1e-12)
-    for bad in (0.01, 0.0, -CELL, math.nan):
+    for bad in (0.01, CELL * (1 + 1e-4), 0.0, -CELL, math.nan):
         with pytest.raises(ConfigError, match="cell_size="):
             bed_regions(sec, BULK, OMEGA, RD, cell_size=bad)
 

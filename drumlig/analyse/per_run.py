@@ -185,7 +185,8 @@ class RunAnalysis:
         """The bed's central zone (the slow eye), its band and the drum's plug
         (:func:`drumlig.analyse.regions.bed_regions`, at ``options.central_speed_fraction``, the
         material at ``options.outline_threshold``).
-        None without the map's bulk or the drum's radius and speed: never fails an analysis."""
+        None without the map's bulk or the drum's radius and speed, or with a recorded cell unlike
+        the map's: never fails an analysis."""
         run, bulk = self.record.get("run", {}), self.repose.get("bulk")
         values = (run.get("drum_radius"), run.get("omega"), bulk)
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):

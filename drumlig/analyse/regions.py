@@ -13,11 +13,15 @@ much: the paper study tests the eye's share of the material (bench/paper_study.p
 A second partition is measured beside it, in the drum's frame: the **plug**, the material
 turning with the drum (its mean velocity relative to the drum's rigid rotation,
 ``|v - omega z x r|``, below the same limit). It is the classic passive region of a rotating
-drum, not a reading of the paper's words: it lies along the wall (its mean radius was 0.68-0.95
-Rd on the 30 campaign maps of 2026-12-25, its complement's 0.46-0.68 Rd), where the paper puts
-the band. Within
+drum, not a reading of the paper's words: it lies along the wall (its mean radius was 0.68-0.86
+Rd at the certain calls of the 30 campaign maps of 2026-12-25, 0.95 on the shearing bed of C0
+20 rpm beta -0.5; its complement's 0.46-0.68 Rd), where the paper puts the band. Within
 ``speed_fraction`` Rd of the axis any slow material counts as plug, which on the small pipes
 (C1, C3) includes open bed around the pipe.
+
+The speed limit is absolute, so a bed turning with the drum within ``speed_fraction`` Rd of the
+axis counts as slow eye as well: on the small pipes (C1, C3) a fuller bed covers more of that
+disc, which raises the eye's share with the fill (the paper study's claim reads against that).
 
 Material is the cells whose solid fraction reaches ``threshold`` of the bulk (the outline's
 level, :data:`drumlig.analyse.surface.OUTLINE_THRESHOLD`), so the dilute flow counts, and whose
@@ -117,8 +121,8 @@ def bed_regions(section: pd.DataFrame, bulk: float, omega: float, drum_radius: f
     threshold : float
         The material's level, a fraction of ``bulk``, in (0, 1].
     cell_size : float, optional
-        The map's exact cell edge (m), within 1e-6 of its centres' spacing; None reads it off
-        the centres.
+        The map's exact cell edge (m), within a relative 1e-6 of its centres' spacing; None reads
+        it off the centres.
 
     Returns
     -------
@@ -166,13 +170,13 @@ def _given_cell(cell_size: float, mean_cell: float) -> float:
 
 
 def _check_positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not (
             math.isfinite(value) and value > 0):
         raise ConfigError(f"{name}={value!r} must be a positive number")
 
 
 def _check_fraction(name: str, value: float, *, upper_open: bool) -> None:
-    ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.floating)) and math.isfinite(value)
+    ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)
           and 0 < value and (value < 1 if upper_open else value <= 1))
     if not ok:
         raise ConfigError(f"{name}={value!r} must lie in (0, 1{')' if upper_open else ']'}")
