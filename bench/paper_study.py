@@ -260,11 +260,17 @@ def _cpu_unrecorded(status: dict[str, Any] | None) -> float:
     return total
 
 
+def _cpu_total(df: pd.DataFrame, column: str = "cpu_s") -> float:
+    """The summed CPU column of a table (core-s; NaN where the table has no such column)."""
+    if column not in df:
+        return math.nan
+    return float(np.nansum(pd.to_numeric(df[column], errors="coerce")))
+
+
 def _unrecorded_total(df: pd.DataFrame) -> float:
     """The summed ``cpu_unrecorded_s`` of a table (0 where the column is missing: an older record)."""
-    if "cpu_unrecorded_s" not in df:
-        return 0.0
-    return float(np.nansum(pd.to_numeric(df["cpu_unrecorded_s"], errors="coerce")))
+    total = _cpu_total(df, "cpu_unrecorded_s")
+    return 0.0 if math.isnan(total) else total
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
@@ -568,7 +574,7 @@ def collect(runs: Path, out: Path) -> dict[str, Any]:
     info = {"runs": int(len(full)), "analysed": int(_normalise(full)["has_call"].sum()), "profiles": int(table["run"].nunique()),
             "layers": int(len(layers)),
             "carried_from_record": carried,
-            "cpu_s": float(np.nansum(pd.to_numeric(full["cpu_s"], errors="coerce"))),
+            "cpu_s": _cpu_total(full),
             "cpu_unrecorded_s": _unrecorded_total(full),
             "fidelities": sorted(full["fidelity"].dropna().astype(str).unique().tolist())}
     write_atomic(out / "collected.json", json.dumps(info, indent=2) + "\n")
@@ -1526,7 +1532,7 @@ def claims_markdown(study: Study, rows: Sequence[Claim], label: str | None = Non
     pts = points(study)
     counts = {v: sum(1 for r in rows if r.verdict.startswith(v)) for v in VERDICTS}
     fids = ", ".join(sorted(study.summary["fidelity"].astype(str).unique())) or "none"
-    cpu = float(np.nansum(study.summary["cpu_s"])) if "cpu_s" in study.summary else math.nan
+    cpu, lost = _cpu_total(study.summary), _unrecorded_total(study.summary)
     lines = [
         "# The paper's claims against drumlig's measurements",
         "",
@@ -1536,7 +1542,8 @@ def claims_markdown(study: Study, rows: Sequence[Claim], label: str | None = Non
     ] + ([f"**Data: {label}**", ""] if label else []) + [
         f"- Source: `{Path(study.source).name}`; {len(study.summary)} runs, {len(study.called)} with a regime call, "
         f"{len(pts)} points (pipe, speed, beta); fidelity: {fids}"
-        + (f"; engine CPU of these runs {cpu:.0f} s" if np.isfinite(cpu) and cpu > 0 else "") + ".",
+        + (f"; engine CPU of these runs {cpu:.0f} s" if np.isfinite(cpu) and cpu > 0 else "")
+        + (f" (and about {lost:.0f} s unrecorded, in sessions killed with the machine)" if lost > 0 else "") + ".",
         f"- Speeds present: {', '.join(f'{r:g}' for r in sorted(pts['rpm'].unique())) if len(pts) else 'none'} rpm; "
         f"pipes: {', '.join(sorted(pts['config'].unique())) if len(pts) else 'none'}.",
         f"- Verdicts: {counts['holds']} hold, {counts['does not hold']} do not hold, "
@@ -2557,8 +2564,7 @@ def progress(study: Study, higher: Study | None = None) -> str:
     outward, lines_out = bracketing(df)
     reruns, lines3 = rerun_selection(df, higher=higher.summary if higher is not None else None)
     other = df[~df["has_call"]]
-    cpu = float(np.nansum(pd.to_numeric(df["cpu_s"], errors="coerce"))) if "cpu_s" in df else math.nan
-    lost = _unrecorded_total(df)
+    cpu, lost = _cpu_total(df), _unrecorded_total(df)
     unsure = int((~certain(called["uncertain"])).sum())
     out = [f"# Progress of the paper's study ({Path(study.source).name})", "",
            f"- Stage 1: {n_done1} of {n_plan} points have a regime call.",
@@ -2774,9 +2780,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not a.src or not a.baseline:
             ap.error("causes shift needs SRC and --baseline")
         cause_study, baseline = load_study(a.src, one_fidelity=False), load_study(a.baseline)
-        cpu = pd.to_numeric(cause_study.summary.get("cpu_s"), errors="coerce")
+        cpu = _cpu_total(cause_study.summary)
         text = causes_markdown(cause_share_shifts(cause_study, baseline), cause_shifts(cause_study, baseline),
-                               float(np.nansum(cpu)) if cpu is not None else None,
+                               None if math.isnan(cpu) else cpu,
                                froude_fx=froude_effect(baseline, floor=share_floor(cause_study, baseline)),
                                arc_check=under_arc_check(baseline), threshold_fx=threshold_effect(baseline))
         print(text)
