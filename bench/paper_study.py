@@ -61,6 +61,8 @@ from drumlig.errors import DrumligError
 from drumlig.files import write_atomic, write_csv_atomic
 from drumlig.render.fidelity import FIDELITIES, get_fidelity
 from drumlig.render.geometry import bed_area
+from drumlig.render.scene import Fill
+from drumlig.run.cost import unrecorded_cpu
 
 # ----------------------------------------------------------------------------------- the plan
 
@@ -242,24 +244,6 @@ def _cpu(status: dict[str, Any] | None) -> float:
     return float(sum(vals)) if vals else math.nan
 
 
-def _cpu_unrecorded(status: dict[str, Any] | None) -> float:
-    """Core-seconds of the engine sessions that recorded no CPU time (a runner killed with the
-    machine, whose rusage died with it), estimated as their wall time times their ranks: a rank
-    of this engine keeps its core busy. Kept apart from ``cpu_s``, which is measured."""
-    if not status:
-        return 0.0
-    # the current session of a folder still running has no CPU time yet either: not a lost one
-    current = [] if status.get("state") == "running" else [status]
-    total = 0.0
-    for s in current + list(status.get("history") or []):
-        if not isinstance(s, dict) or s.get("cpu_time_s") is not None:
-            continue
-        wall, ranks = pd.to_numeric(pd.Series([s.get("wall_time_s"), s.get("np")]), errors="coerce")
-        if np.isfinite(wall):
-            total += float(wall) * (int(ranks) if np.isfinite(ranks) and ranks >= 1 else 1)
-    return total
-
-
 def _cpu_total(df: pd.DataFrame, column: str = "cpu_s") -> float:
     """The summed CPU column of a table (core-s; NaN where the table has no such column)."""
     if column not in df:
@@ -296,7 +280,7 @@ def read_run_folder(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame | None]
     status = _read_json(run_dir / "status.json")
     info["state"] = status.get("state") if status else None
     info["cpu_s"] = _cpu(status)
-    info["cpu_unrecorded_s"] = _cpu_unrecorded(status)
+    info["cpu_unrecorded_s"] = unrecorded_cpu(status)
     profile = None
     p = run_dir / "analysis" / "ring_profile.csv"
     if p.is_file():
@@ -333,9 +317,10 @@ def layer_row(run_dir: Path, scene: dict[str, Any] | None) -> dict[str, Any] | N
         return None
     if layer is None or near is None:
         return None
+    cell = _section_cell(run_dir)
     return {"run": run_dir.name, "angle": repose.get("angle"), **layer.as_dict(),
             "zero_depth_near": near.zero_depth, "reach_near": near.reach, **surface_far(sec, repose, rd),
-            **outline_row(run_dir, sec, repose, rd, ratio, omega), **regions_row(run_dir, sec, repose, rd, omega)}
+            **outline_row(sec, repose, rd, ratio, omega, cell), **regions_row(sec, repose, rd, omega, cell)}
 
 
 def _section_cell(run_dir: Path) -> float | None:
@@ -344,13 +329,14 @@ def _section_cell(run_dir: Path) -> float | None:
     return cell if isinstance(cell, float) else None
 
 
-def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float, ratio: float,
-                omega: float) -> dict[str, float]:
+def outline_row(section: pd.DataFrame, repose: dict[str, Any], rd: float, ratio: float, omega: float,
+                cell: float | None) -> dict[str, float]:
     """The outline of the flow's columns of a layer row (:func:`drumlig.analyse.surface.outline_of_map`
-    at its default threshold, on the analysis's own section cell): its angle, the reach on its
-    line, its far-span shape; NaN where the map gives none, without failing the row."""
+    at its default threshold, on the analysis's own section cell ``cell``, :func:`_section_cell`):
+    its angle, the reach on its line, its far-span shape; NaN where the map gives none, without
+    failing the row."""
     try:
-        outline = outline_of_map(section, repose, rd, rd / ratio, cell_size=_section_cell(run_dir)) or {}
+        outline = outline_of_map(section, repose, rd, rd / ratio, cell_size=cell) or {}
         on_outline = layer_of_map(section, outline, rd, rd / ratio, omega)
     except (KeyError, ValueError):  # ConfigError is a ValueError
         outline, on_outline = {}, None
@@ -365,25 +351,22 @@ def outline_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd
 REGION_SENSITIVITY = {"_f15": 0.15, "_f35": 0.35}
 
 
-def regions_row(run_dir: Path, section: pd.DataFrame, repose: dict[str, Any], rd: float,
-                omega: float) -> dict[str, float]:
+def regions_row(section: pd.DataFrame, repose: dict[str, Any], rd: float, omega: float,
+                cell: float | None) -> dict[str, float]:
     """The central zone's columns of a layer row (:func:`drumlig.analyse.regions.bed_regions`; areas
     m^2, radii m): the material, the slow eye (the central zone) and the drum's plug at the default
-    speed limit, and the two at those of :data:`REGION_SENSITIVITY`; NaN where the map gives none,
-    without failing the row."""
+    speed limit, and the two at those of :data:`REGION_SENSITIVITY`; NaN where the map gives none
+    (no bulk in ``repose``, a cell unlike the map's), without failing the row."""
     keys = ["material_area", "slow_area", "slow_radius", "plug_area", "plug_radius"] + [
         f"{k}{suffix}" for suffix in REGION_SENSITIVITY for k in ("slow_area", "plug_area")]
     bulk = repose.get("bulk")
-    if isinstance(bulk, bool) or not isinstance(bulk, (int, float)) or not bulk > 0:
-        return dict.fromkeys(keys, math.nan)
-    cell = _section_cell(run_dir)
-    try:
-        regions = bed_regions(section, float(bulk), omega, rd, cell_size=cell)
+    try:  # bed_regions refuses a missing or non-numeric bulk (a ConfigError)
+        regions = bed_regions(section, bulk, omega, rd, cell_size=cell)
         out = {k: getattr(regions, k) for k in keys[:5]}
         for suffix, fraction in REGION_SENSITIVITY.items():
-            other = bed_regions(section, float(bulk), omega, rd, speed_fraction=fraction, cell_size=cell)
+            other = bed_regions(section, bulk, omega, rd, speed_fraction=fraction, cell_size=cell)
             out |= {f"slow_area{suffix}": other.slow_area, f"plug_area{suffix}": other.plug_area}
-    except (KeyError, TypeError, ValueError, DrumligError):  # ConfigError is a ValueError
+    except (KeyError, ValueError, DrumligError):  # ConfigError is a ValueError
         return dict.fromkeys(keys, math.nan)
     return out
 
@@ -2055,7 +2038,8 @@ def cause_points() -> list[dict[str, Any]]:
 #: The largest share of the pipe-drum annulus a cause's bed may need when it turns, at the
 #: turning packing 0.55 (docs/deck.md): a fuller drum has no free surface to call a regime on.
 MAX_TURNING_FILL = 0.97
-TURNING_PACKING = 0.55
+#: The packing a bed turns at: drumlig's own count trim packing (docs/deck.md).
+TURNING_PACKING = Fill().bed_packing
 
 
 def _turning_bed_fits(config: str, beta: float, change: dict[str, dict[str, Any]]) -> bool:

@@ -8,7 +8,7 @@ import pytest
 
 from drumlig.render.folder import render_run
 from drumlig.render.scene import Fill, small_scene
-from drumlig.run.cost import DEFAULT_COST_MODEL, calibrate, check_cost, measured_cpu, run_cost
+from drumlig.run.cost import DEFAULT_COST_MODEL, calibrate, check_cost, measured_cpu, run_cost, unrecorded_cpu
 from drumlig.run.state import write_status
 
 
@@ -39,3 +39,13 @@ def test_without_a_finished_run_the_built_in_model_stays(tmp_path, mesh_cache):
     pending = render_run(small_scene(), tmp_path, mesh_cache=mesh_cache)
     assert calibrate([pending]) is DEFAULT_COST_MODEL
     assert check_cost([pending]).n_runs == 0 and math.isnan(check_cost([]).factor)
+
+
+def test_unrecorded_cpu_counts_the_killed_sessions_only():
+    killed = {"cpu_time_s": None, "wall_time_s": 100.0, "np": 1}
+    assert unrecorded_cpu({"state": "done", "cpu_time_s": 5.0, "wall_time_s": 9.0,
+                               "history": [killed, {**killed, "np": 3}, "junk", {"cpu_time_s": None}]}) == 400.0
+    # the session running now has no CPU time yet: not lost; a stopped one without it is
+    assert unrecorded_cpu({"state": "running", "cpu_time_s": None, "wall_time_s": 50.0, "history": [killed]}) == 100.0
+    assert unrecorded_cpu({"state": "killed", "cpu_time_s": None, "wall_time_s": 50.0, "np": "2"}) == 100.0
+    assert unrecorded_cpu(None) == 0.0

@@ -968,16 +968,6 @@ def test_repose_wall_bench_redoes_the_fit_through_the_wall(tmp_path):
     assert rw.compare(run) is None
 
 
-def test_unrecorded_cpu_counts_the_killed_sessions_only():
-    killed = {"cpu_time_s": None, "wall_time_s": 100.0, "np": 1}
-    assert ps._cpu_unrecorded({"state": "done", "cpu_time_s": 5.0, "wall_time_s": 9.0,
-                               "history": [killed, {**killed, "np": 3}, "junk", {"cpu_time_s": None}]}) == 400.0
-    # the session running now has no CPU time yet: not lost; a stopped one without it is
-    assert ps._cpu_unrecorded({"state": "running", "cpu_time_s": None, "wall_time_s": 50.0, "history": [killed]}) == 100.0
-    assert ps._cpu_unrecorded({"state": "killed", "cpu_time_s": None, "wall_time_s": 50.0, "np": "2"}) == 100.0
-    assert ps._cpu_unrecorded(None) == 0.0
-
-
 def test_a_point_uncertain_at_every_higher_preset_is_a_boundary_point():
     assert ps.presets_above({"fast"}) == ["standard", "paper"]
     assert ps.presets_above({"draft +mixing_rule=min_angle", "standard"}) == ["paper"]

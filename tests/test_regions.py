@@ -52,8 +52,6 @@ def test_a_bed_turning_with_the_drum_is_all_plug_and_slow_only_near_the_axis():
     eye = bed & (r < CORE_SPEED_FRACTION * RD)
     assert reg.slow_area == pytest.approx(cells(eye)) and reg.slow_radius == pytest.approx(r[eye].mean())
     assert 0 < reg.slow_area < 0.1 * reg.material_area
-    assert reg.band_area == pytest.approx(reg.material_area - reg.slow_area)
-    assert reg.slow_share == pytest.approx(reg.slow_area / reg.material_area)
 
 
 def test_a_bed_at_rest_is_all_slow_and_a_plug_only_near_the_axis():
@@ -109,19 +107,13 @@ def test_the_exact_cell_is_used_when_given_and_a_wrong_one_refused():
             bed_regions(sec, BULK, OMEGA, RD, cell_size=bad)
 
 
-def test_an_empty_zone_has_no_radius_and_no_material_no_share():
+def test_an_empty_zone_has_no_radius():
     sec = section_map(lower_half, lambda x, y: (np.full_like(x, 5.0), np.zeros_like(x)))  # everything fast
     reg = bed_regions(sec, BULK, OMEGA, RD)
     assert reg.slow_area == 0 and math.isnan(reg.slow_radius) and reg.plug_area == 0 and math.isnan(reg.plug_radius)
+    assert reg.material_area > 0 and reg.speed_fraction == CORE_SPEED_FRACTION
     empty = bed_regions(section_map(lambda x, y: np.zeros_like(x), rigid), BULK, OMEGA, RD)
-    assert empty.material_area == 0 and math.isnan(empty.slow_share)
-
-
-def test_as_dict_has_the_band_and_the_share():
-    d = bed_regions(section_map(lower_half, rigid), BULK, OMEGA, RD).as_dict()
-    assert d["band_area"] == pytest.approx(d["material_area"] - d["slow_area"])
-    assert d["slow_share"] == pytest.approx(d["slow_area"] / d["material_area"])
-    assert d["speed_fraction"] == CORE_SPEED_FRACTION
+    assert empty.material_area == 0 and math.isnan(empty.plug_radius)
 
 
 @pytest.mark.parametrize("kwargs, word", [({"speed_fraction": 0.0}, "speed_fraction=0.0"),
@@ -134,7 +126,7 @@ def test_bad_limits_are_refused(kwargs, word):
 
 
 @pytest.mark.parametrize("bulk, omega, word", [(0.0, OMEGA, "bulk=0.0"), (BULK, -1.0, "omega=-1.0"),
-                                              (True, OMEGA, "bulk=True")])
+                                              (True, OMEGA, "bulk=True"), (None, OMEGA, "bulk=None")])
 def test_bad_scales_are_refused(bulk, omega, word):
     with pytest.raises(ConfigError, match=word.replace(".", r"\.")):
         bed_regions(section_map(lower_half, rigid), bulk, omega, RD)

@@ -19,6 +19,11 @@ from drumlig.errors import ConfigError
 from drumlig.render.record import RunRecord
 
 
+def _open_fraction(value: Any, name: str, what: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 1:
+        raise ConfigError(f"{name} must lie strictly between 0 and 1 ({what}), got {value!r}")
+
+
 def _opt_positive(value: Any, name: str, unit: str = "m") -> None:
     if value is None:
         return
@@ -153,14 +158,8 @@ class AnalysisOptions:
             raise ConfigError(f"renewal must be a RenewalOptions, got {type(self.renewal).__name__}")
         if not isinstance(self.layer, LayerOptions):
             raise ConfigError(f"layer must be a LayerOptions, got {type(self.layer).__name__}")
-        t = self.outline_threshold
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1:
-            raise ConfigError(f"outline_threshold must lie strictly between 0 and 1 (a fraction of the bulk solid "
-                              f"fraction), got {t!r}")
-        f = self.central_speed_fraction
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1:
-            raise ConfigError(f"central_speed_fraction must lie strictly between 0 and 1 (a fraction of omega Rd), "
-                              f"got {f!r}")
+        _open_fraction(self.outline_threshold, "outline_threshold", "a fraction of the bulk solid fraction")
+        _open_fraction(self.central_speed_fraction, "central_speed_fraction", "a fraction of omega Rd")
 
     @property
     def zones(self) -> ZoneOptions:

@@ -173,10 +173,9 @@ class RunAnalysis:
         run = self.record.get("run", {})
         if not all(isinstance(run.get(k), (int, float)) for k in ("drum_radius", "pipe_radius")):
             return None
-        cell = self.record.get("resolved", {}).get("section_cell")
         try:
             return outline_of_map(self.section, self.repose, float(run["drum_radius"]), float(run["pipe_radius"]),
-                                  self.options.outline_threshold, cell if isinstance(cell, float) else None)
+                                  self.options.outline_threshold, self._section_cell)
         except (KeyError, TypeError, ValueError, AnalysisError):
             return None
 
@@ -187,18 +186,19 @@ class RunAnalysis:
         material at ``options.outline_threshold``).
         None without the map's bulk or the drum's radius and speed, or with a recorded cell unlike
         the map's: never fails an analysis."""
-        run, bulk = self.record.get("run", {}), self.repose.get("bulk")
-        values = (run.get("drum_radius"), run.get("omega"), bulk)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            return None
-        cell = self.record.get("resolved", {}).get("section_cell")
-        try:
-            return bed_regions(self.section, float(bulk), float(run["omega"]), float(run["drum_radius"]),
+        run = self.record.get("run", {})
+        try:  # bed_regions refuses a missing or non-numeric bulk, speed or radius (a ConfigError)
+            return bed_regions(self.section, self.repose.get("bulk"), run.get("omega"), run.get("drum_radius"),
                                speed_fraction=self.options.central_speed_fraction,
-                               threshold=self.options.outline_threshold,
-                               cell_size=cell if isinstance(cell, float) else None)
-        except (KeyError, TypeError, ValueError, AnalysisError):  # ConfigError is a ValueError
+                               threshold=self.options.outline_threshold, cell_size=self._section_cell)
+        except (KeyError, ValueError, AnalysisError):  # ConfigError is a ValueError
             return None
+
+    @property
+    def _section_cell(self) -> float | None:
+        """The exact section cell the map was made with (m), None where the record lacks it."""
+        cell = self.record.get("resolved", {}).get("section_cell")
+        return cell if isinstance(cell, float) else None
 
     @property
     def n_revolutions(self) -> int:

@@ -37,7 +37,7 @@ big one, mostly the stagnant grains on the pipe's uphill face.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -45,6 +45,7 @@ import pandas as pd
 from drumlig.analyse.fields.section import solid_fraction_grid
 from drumlig.analyse.surface import OUTLINE_THRESHOLD
 from drumlig.errors import ConfigError
+from drumlig.render.validate import is_number
 
 #: Default speed limit of the central zone, as a fraction of the wall's speed omega Rd: slow
 #: against the stream down the surface, which runs at a few times omega Rd (1.6 m/s against
@@ -86,18 +87,6 @@ class BedRegions:
     threshold_fraction: float
     cell_size: float
 
-    @property
-    def band_area(self) -> float:
-        """The band in motion: the material outside the slow eye (m^2)."""
-        return self.material_area - self.slow_area
-
-    @property
-    def slow_share(self) -> float:
-        """The eye's share of the material (NaN without material)."""
-        return self.slow_area / self.material_area if self.material_area > 0 else math.nan
-
-    def as_dict(self) -> dict[str, float]:
-        return {**asdict(self), "band_area": self.band_area, "slow_share": self.slow_share}
 
 
 def bed_regions(section: pd.DataFrame, bulk: float, omega: float, drum_radius: float, *,
@@ -170,13 +159,11 @@ def _given_cell(cell_size: float, mean_cell: float) -> float:
 
 
 def _check_positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not (
-            math.isfinite(value) and value > 0):
+    if not (is_number(value) and math.isfinite(value) and value > 0):
         raise ConfigError(f"{name}={value!r} must be a positive number")
 
 
 def _check_fraction(name: str, value: float, *, upper_open: bool) -> None:
-    ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)
-          and 0 < value and (value < 1 if upper_open else value <= 1))
+    ok = is_number(value) and math.isfinite(value) and 0 < value and (value < 1 if upper_open else value <= 1)
     if not ok:
         raise ConfigError(f"{name}={value!r} must lie in (0, 1{')' if upper_open else ']'}")

@@ -21,7 +21,7 @@ from drumlig.run.state import read_status
 
 __all__ = ["DEFAULT_COST_MODEL", "DT_EXPONENT", "MEASUREMENTS", "CostEstimate", "CostModel", "FillEstimate",
            "CostCheck", "RunCost", "bed_particles", "calibrate", "check_cost", "estimate_cost", "estimate_fill", "loop_samples", "measured_cpu",
-           "run_cost"]
+           "run_cost", "unrecorded_cpu"]
 
 
 @dataclass(frozen=True)
@@ -272,8 +272,39 @@ def measured_cpu(run_dir: str | Path) -> float | None:
     record = read_status(run_dir) or {}
     if record.get("state") != "done" or record.get("cpu_time_s") is None:
         return None
-    sessions = [record] + list(record.get("history") or [])
-    return float(sum(float(s.get("cpu_time_s") or 0.0) for s in sessions))
+    return float(sum(float(s.get("cpu_time_s") or 0.0) for s in _sessions(record)))
+
+
+def unrecorded_cpu(record: dict[str, Any] | None) -> float:
+    """Core-seconds of the engine sessions in a ``status.json`` record that recorded no CPU time,
+    estimated as their wall time times their ranks (a rank of this engine keeps its core busy).
+
+    A session's CPU time comes from its runner's rusage, so a runner killed with the machine
+    leaves none. The current session of a run still going has none yet either, and is not
+    counted. Kept apart from :func:`measured_cpu`, which sums what was measured."""
+    if not record:
+        return 0.0
+    sessions = _sessions(record)[1:] if record.get("state") == "running" else _sessions(record)
+    total = 0.0
+    for s in sessions:
+        if not isinstance(s, dict) or s.get("cpu_time_s") is not None:
+            continue
+        wall, ranks = _float(s.get("wall_time_s")), _float(s.get("np"))
+        if math.isfinite(wall):
+            total += wall * (int(ranks) if math.isfinite(ranks) and ranks >= 1 else 1)
+    return total
+
+
+def _sessions(record: dict[str, Any]) -> list[Any]:
+    """A status record's engine sessions: the last one (the record itself), then its history."""
+    return [record] + list(record.get("history") or [])
+
+
+def _float(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 @dataclass(frozen=True)
